@@ -1,0 +1,39 @@
+"""Small input checks shared by the package; each raises a one-line ``ValueError``."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+
+def as_float64(x, name: str, ndim: int | None = None) -> torch.Tensor:
+    """Return ``x`` as a float64 tensor, checking its rank and that it is finite."""
+    t = torch.as_tensor(x, dtype=torch.float64)
+    if ndim is not None and t.dim() != ndim:
+        raise ValueError(f"{name} must have {ndim} dimensions, got shape {tuple(t.shape)}")
+    if not torch.isfinite(t).all():
+        raise ValueError(f"{name} contains NaN or inf")
+    return t
+
+
+def positive(value, name: str) -> float:
+    """Return ``value`` as a float, raising unless it is finite and > 0."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a positive number, got {value!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+    return v
+
+
+def non_negative(value, name: str) -> float:
+    """Return ``value`` as a float, raising unless it is finite and >= 0."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a non-negative number, got {value!r}") from None
+    if not math.isfinite(v) or v < 0:
+        raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
+    return v

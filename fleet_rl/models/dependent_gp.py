@@ -1,0 +1,430 @@
+"""The dependent-GP dynamics model: one exact GP per output, kernel SE-ARD(x) x C(agent).
+
+Every training sample carries the index of the agent that observed it. For output ``e``
+
+.. math::
+
+    k([x, i], [x', i']) = \\alpha_e^2 \\exp\\big(-\\tfrac12 (x - x')^\\top \\Lambda_e^{-1} (x - x')\\big)\\, C_{i i'}
+
+with ``C`` an agents x agents correlation matrix in the spherical parametrisation
+(:class:`~fleet_rl.kernels.SphericalCoregionalizationKernel`). The baselines are couplings of
+this one model: ``dependent`` learns ``C``; ``pooled`` fixes ``C`` to all-ones (one process for
+all samples, angles frozen at 0); ``independent`` fixes ``C = I`` (angles frozen at pi/2).
+
+References:
+    E. V. Bonilla, K. M. A. Chai and C. K. I. Williams. Multi-task Gaussian process
+    prediction. NeurIPS 20, 2008.
+    M. P. Deisenroth and C. E. Rasmussen. PILCO: a model-based and data-efficient approach to
+    policy search. ICML 2011.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import gpytorch
+import torch
+from gpytorch.constraints import GreaterThan, Positive
+from gpytorch.kernels import RBFKernel, ScaleKernel
+
+from fleet_rl._checks import as_float64
+from fleet_rl.kernels import SphericalCoregionalizationKernel
+from fleet_rl.models.exact_mll import exact_mll, robust_cholesky
+
+__all__ = ["DependentGP", "Coupling", "Posterior"]
+
+Coupling = Literal["dependent", "pooled", "independent"]
+COUPLINGS = ("dependent", "pooled", "independent")
+
+
+@dataclass(frozen=True)
+class Posterior:
+    """Factorisation of the training kernel, per output ``e``.
+
+    Attributes:
+        chol: ``[E, n, n]`` lower Cholesky factor of ``K_e + (sigma_e^2 + jitter) I``.
+        beta: ``[E, n]`` weights ``K_e^{-1} y_e``.
+        k_inv: ``[E, n, n]`` inverse kernel matrices ``K_e^{-1}``.
+    """
+
+    chol: torch.Tensor
+    beta: torch.Tensor
+    k_inv: torch.Tensor
+
+
+class _BatchedExactGP(gpytorch.models.ExactGP):
+    """GPyTorch exact GP batched over the ``E`` outputs; inputs ``[E, n, D + 1]``."""
+
+    def __init__(self, train_x, train_y, likelihood, covar_module):
+        super().__init__(train_x, train_y, likelihood)
+        self.mean_module = gpytorch.means.ZeroMean(batch_shape=train_y.shape[:-1])
+        self.covar_module = covar_module
+
+    def forward(self, x):
+        return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
+
+
+class DependentGP(torch.nn.Module):
+    """Dependent (multi-task) GP dynamics model, one exact GP per output dimension.
+
+    Args:
+        num_agents: number of agents ``A`` (>= 1).
+        coupling: ``"dependent"`` (C learned), ``"pooled"`` (C = all-ones) or
+            ``"independent"`` (C = I).
+        shared_correlation: one ``[A, A]`` correlation for all outputs (default, as the paper's
+            Figure 2 reports) or one per output (``[E, A, A]``).
+        noise_floor: lower bound of the noise variances.
+        max_jitter_tries: how many times the Cholesky jitter escalates (x10 from 1e-10 of the
+            mean diagonal) before :meth:`fit` raises.
+        fit_iterations: L-BFGS iterations of the marginal-likelihood fit.
+        snr_max, lengthscale_max: PILCO-style penalty (hypCurb): the signal-to-noise ratio
+            ``alpha/sigma`` above ``snr_max`` and lengthscales above ``lengthscale_max`` times
+            the input spread are penalised steeply.
+        initial_correlation: optional starting ``[A, A]`` correlation for ``dependent``.
+
+    Shapes:
+        ``fit(inputs [n, D], targets [n, E], agents [n])``;
+        ``predict(inputs [m, D], agent) -> (mean [m, E], var [m, E])``.
+    """
+
+    def __init__(
+        self,
+        num_agents: int,
+        coupling: Coupling = "dependent",
+        shared_correlation: bool = True,
+        noise_floor: float = 1e-6,
+        max_jitter_tries: int = 6,
+        fit_iterations: int = 100,
+        snr_max: float = 500.0,
+        lengthscale_max: float = 100.0,
+        initial_correlation: torch.Tensor | None = None,
+    ):
+        super().__init__()
+        if not isinstance(num_agents, int) or num_agents < 1:
+            raise ValueError(f"num_agents must be a positive integer, got {num_agents!r}")
+        if coupling not in COUPLINGS:
+            raise ValueError(f"coupling must be one of {COUPLINGS}, got {coupling!r}")
+        if initial_correlation is not None and coupling != "dependent":
+            raise ValueError("initial_correlation is only used with coupling='dependent'")
+        self.num_agents = num_agents
+        self.coupling = coupling
+        self.shared_correlation = shared_correlation
+        self.noise_floor = float(noise_floor)
+        self.max_jitter_tries = int(max_jitter_tries)
+        self.fit_iterations = int(fit_iterations)
+        self.snr_max = float(snr_max)
+        self.lengthscale_max = float(lengthscale_max)
+        self._initial_correlation = initial_correlation
+        self._gp: _BatchedExactGP | None = None
+        self._posterior: Posterior | None = None
+        self._input_std: torch.Tensor | None = None
+
+    # ------------------------------------------------------------------ data and modules
+    def _check_data(self, inputs, targets, agents):
+        x = as_float64(inputs, "inputs", ndim=2)
+        y = as_float64(targets, "targets", ndim=2)
+        t = torch.as_tensor(agents)
+        if t.dim() != 1:
+            raise ValueError(f"agents must be a 1-d tensor, got shape {tuple(t.shape)}")
+        if t.is_floating_point():
+            if not torch.isfinite(t).all() or (t != t.round()).any():
+                raise ValueError("agents must hold integer agent indices")
+        t = t.long()
+        if not (x.shape[0] == y.shape[0] == t.shape[0]):
+            raise ValueError(
+                f"inputs, targets and agents must have the same length, got {x.shape[0]}, {y.shape[0]}, {t.shape[0]}"
+            )
+        if x.shape[0] == 0:
+            raise ValueError("no training data")
+        self._check_agent(t)
+        return x, y, t
+
+    def _check_agent(self, agent: torch.Tensor) -> None:
+        if agent.numel() and (agent.min() < 0 or agent.max() >= self.num_agents):
+            bad = agent[(agent < 0) | (agent >= self.num_agents)][0].item()
+            raise ValueError(f"agent index {bad} out of range for {self.num_agents} agents")
+
+    def _build(self, x: torch.Tensor, y: torch.Tensor, t: torch.Tensor) -> None:
+        n, d = x.shape
+        e = y.shape[1]
+        batch = torch.Size([e])
+        rbf = RBFKernel(
+            ard_num_dims=d, batch_shape=batch, active_dims=tuple(range(d)), lengthscale_constraint=Positive()
+        )
+        se = ScaleKernel(rbf, batch_shape=batch, outputscale_constraint=Positive())
+        task_batch = torch.Size([]) if self.shared_correlation else batch
+        task = SphericalCoregionalizationKernel(self.num_agents, batch_shape=task_batch, active_dims=(d,))
+        likelihood = gpytorch.likelihoods.GaussianLikelihood(
+            batch_shape=batch, noise_constraint=GreaterThan(self.noise_floor)
+        )
+        train_x, train_y = self._stack(x, t, e), y.mT.contiguous()
+        gp = _BatchedExactGP(train_x, train_y, likelihood, se * task).double()
+        self._gp = gp
+        self._freeze_coupling()
+
+    @staticmethod
+    def _stack(x: torch.Tensor, t: torch.Tensor, e: int) -> torch.Tensor:
+        """``[n, D], [n] -> [E, n, D + 1]`` with the agent index as the last column."""
+        xt = torch.cat([x, t.to(x.dtype).unsqueeze(-1)], dim=-1)
+        return xt.unsqueeze(0).expand(e, *xt.shape)
+
+    def _freeze_coupling(self) -> None:
+        task = self.task_kernel
+        if self.coupling == "pooled":
+            # psi = pi * sigmoid(-inf) = 0 exactly: every row of L is e_0, so C is all-ones
+            task.raw_angles.data.fill_(-math.inf)
+            task.raw_angles.requires_grad_(False)
+        elif self.coupling == "independent":
+            task.raw_angles.data.zero_()  # psi = pi/2: C = I (to 1e-16)
+            task.raw_angles.requires_grad_(False)
+        elif self._initial_correlation is not None:
+            task.set_correlation(self._initial_correlation)
+
+    def _require_data(self) -> _BatchedExactGP:
+        if self._gp is None:
+            raise RuntimeError("the model has no data: call fit() or set_data() first")
+        return self._gp
+
+    # ------------------------------------------------------------------ accessors
+    @property
+    def task_kernel(self) -> SphericalCoregionalizationKernel:
+        return self._require_data().covar_module.kernels[1]
+
+    @property
+    def _scale_kernel(self) -> ScaleKernel:
+        return self._require_data().covar_module.kernels[0]
+
+    @property
+    def train_inputs(self) -> torch.Tensor:
+        """``[n, D]`` training inputs."""
+        return self._require_data().train_inputs[0][0, :, :-1]
+
+    @property
+    def train_agents(self) -> torch.Tensor:
+        """``[n]`` agent index of each training sample."""
+        return self._require_data().train_inputs[0][0, :, -1].long()
+
+    @property
+    def train_targets(self) -> torch.Tensor:
+        """``[n, E]`` training targets."""
+        return self._require_data().train_targets.mT
+
+    @property
+    def num_outputs(self) -> int:
+        return self._require_data().train_targets.shape[0]
+
+    @property
+    def lengthscales(self) -> torch.Tensor:
+        """``[E, D]`` ARD lengthscales."""
+        return self._scale_kernel.base_kernel.lengthscale.squeeze(-2)
+
+    @property
+    def signal_variances(self) -> torch.Tensor:
+        """``[E]`` signal variances alpha_e^2."""
+        return self._scale_kernel.outputscale
+
+    @property
+    def noise_variances(self) -> torch.Tensor:
+        """``[E]`` noise variances sigma_e^2."""
+        return self._require_data().likelihood.noise.squeeze(-1)
+
+    @property
+    def correlation(self) -> torch.Tensor:
+        """The ``[A, A]`` (shared) or ``[E, A, A]`` (per-output) correlation matrix."""
+        return self.task_kernel.correlation
+
+    def correlation_per_output(self) -> torch.Tensor:
+        """``[E, A, A]`` correlation broadcast over outputs."""
+        c = self.correlation
+        return c.expand(self.num_outputs, self.num_agents, self.num_agents)
+
+    # ------------------------------------------------------------------ setting things
+    def set_data(self, inputs, targets, agents) -> DependentGP:
+        """Store training data without fitting (hyperparameters initialised from the data).
+
+        Args:
+            inputs: ``[n, D]``; targets: ``[n, E]``; agents: ``[n]`` long agent indices.
+        """
+        x, y, t = self._check_data(inputs, targets, agents)
+        self._build(x, y, t)
+        self._initialise(x, y)
+        self._invalidate()
+        return self
+
+    def set_hyperparameters(
+        self,
+        lengthscales=None,
+        signal_variances=None,
+        noise_variances=None,
+        correlation=None,
+    ) -> DependentGP:
+        """Set hyperparameters explicitly instead of fitting them.
+
+        Args:
+            lengthscales: ``[E, D]``; signal_variances: ``[E]``; noise_variances: ``[E]``;
+            correlation: ``[A, A]`` (or ``[E, A, A]`` per output), ``dependent`` only.
+        """
+        gp = self._require_data()
+        e, d = self.num_outputs, self.train_inputs.shape[1]
+        with torch.no_grad():
+            if lengthscales is not None:
+                ls = as_float64(lengthscales, "lengthscales", ndim=2)
+                if ls.shape != (e, d) or (ls <= 0).any():
+                    raise ValueError(f"lengthscales must be positive with shape ({e}, {d}), got {tuple(ls.shape)}")
+                self._scale_kernel.base_kernel.lengthscale = ls.unsqueeze(-2)
+            if signal_variances is not None:
+                sv = as_float64(signal_variances, "signal_variances", ndim=1)
+                if sv.shape != (e,) or (sv <= 0).any():
+                    raise ValueError(f"signal_variances must be positive with shape ({e},)")
+                self._scale_kernel.outputscale = sv
+            if noise_variances is not None:
+                nv = as_float64(noise_variances, "noise_variances", ndim=1)
+                if nv.shape != (e,) or (nv < self.noise_floor).any():
+                    raise ValueError(f"noise_variances must be >= noise_floor={self.noise_floor} with shape ({e},)")
+                gp.likelihood.noise = nv.unsqueeze(-1)
+            if correlation is not None:
+                if self.coupling != "dependent":
+                    raise ValueError(f"the correlation is fixed for coupling={self.coupling!r}")
+                self.task_kernel.set_correlation(correlation)
+        self._invalidate()
+        return self
+
+    def _initialise(self, x: torch.Tensor, y: torch.Tensor) -> None:
+        """Lengthscales from the input spread, signal and noise from the target spread."""
+        n = x.shape[0]
+        x_std = x.std(0) if n > 1 else torch.ones(x.shape[1], dtype=x.dtype)
+        x_std = torch.where(x_std > 1e-8, x_std, torch.ones_like(x_std))
+        y_var = y.var(0) if n > 1 else torch.ones(y.shape[1], dtype=y.dtype)
+        y_var = torch.clamp(y_var, min=100 * self.noise_floor)
+        self._input_std = x_std
+        with torch.no_grad():
+            self._scale_kernel.base_kernel.lengthscale = x_std.expand(y.shape[1], -1).unsqueeze(-2).clone()
+            self._scale_kernel.outputscale = y_var.clone()
+            self._require_data().likelihood.noise = (y_var / 100).unsqueeze(-1)
+
+    def _invalidate(self) -> None:
+        self._posterior = None
+        if self._gp is not None:
+            self._gp.train()  # drops GPyTorch's prediction caches
+
+    # ------------------------------------------------------------------ likelihood
+    def _kernel_matrix(self) -> torch.Tensor:
+        """``[E, n, n]`` noise-free training kernel matrices."""
+        gp = self._require_data()
+        with gpytorch.settings.lazily_evaluate_kernels(False):
+            return gp.covar_module(gp.train_inputs[0]).to_dense()
+
+    def _cholesky(self, k: torch.Tensor) -> torch.Tensor:
+        """Cholesky of ``[E, n, n]`` with bounded, escalating jitter per output."""
+        return robust_cholesky(k, self.max_jitter_tries)
+
+    def _noisy_kernel(self) -> torch.Tensor:
+        k = self._kernel_matrix()
+        return k + torch.diag_embed(self.noise_variances.unsqueeze(-1).expand(-1, k.shape[-1]))
+
+    def marginal_log_likelihood(self) -> torch.Tensor:
+        """Exact log marginal likelihood summed over outputs (a scalar, analytic gradients)."""
+        return exact_mll(
+            self.train_inputs,
+            self.train_agents,
+            self._require_data().train_targets,
+            self.lengthscales,
+            self.signal_variances,
+            self.noise_variances,
+            self.task_kernel.covar_matrix.expand(self.num_outputs, self.num_agents, self.num_agents),
+            self.max_jitter_tries,
+        )
+
+    def penalty(self) -> torch.Tensor:
+        """PILCO-style hyperparameter curb: steep power-30 penalty on extreme SNR and lengthscales."""
+        p = 30
+        log_ls = torch.log(self.lengthscales)  # [E, D]
+        log_std = torch.log(self._input_std).unsqueeze(0)
+        pen_ls = (((log_ls - log_std) / math.log(self.lengthscale_max)) ** p).sum()
+        log_snr = 0.5 * (torch.log(self.signal_variances) - torch.log(self.noise_variances))
+        pen_snr = ((log_snr / math.log(self.snr_max)) ** p).sum()
+        return pen_ls + pen_snr
+
+    def fit(self, inputs, targets, agents) -> DependentGP:
+        """Maximise the exact marginal likelihood (float64, L-BFGS) on the given data.
+
+        Args:
+            inputs: ``[n, D]`` state-action inputs.
+            targets: ``[n, E]`` state differences.
+            agents: ``[n]`` long agent index of each sample.
+
+        Returns:
+            ``self``.
+        """
+        self.set_data(inputs, targets, agents)
+        gp = self._require_data()
+        params = [p for p in gp.parameters() if p.requires_grad]
+        n = self.train_inputs.shape[0]
+        opt = torch.optim.LBFGS(params, lr=1.0, max_iter=self.fit_iterations, line_search_fn="strong_wolfe")
+        best = {"loss": math.inf, "state": None}
+
+        def closure():
+            opt.zero_grad()
+            loss = (-self.marginal_log_likelihood() + self.penalty()) / n
+            if not torch.isfinite(loss):
+                raise FloatingPointError("marginal likelihood became non-finite during the fit")
+            loss.backward()
+            if loss.item() < best["loss"]:
+                best["loss"] = loss.item()
+                best["state"] = {k: v.detach().clone() for k, v in gp.state_dict().items()}
+            return loss
+
+        try:
+            opt.step(closure)
+        except FloatingPointError:
+            if best["state"] is None:
+                raise
+        if best["state"] is not None:
+            gp.load_state_dict(best["state"])
+        self._invalidate()
+        return self
+
+    # ------------------------------------------------------------------ prediction
+    def posterior(self) -> Posterior:
+        """Cached factorisation ``(chol, beta, K^{-1})`` of the current model (``[E, n, n]`` etc.)."""
+        if self._posterior is None:
+            with torch.no_grad():
+                chol = self._cholesky(self._noisy_kernel())
+                y = self._require_data().train_targets.unsqueeze(-1)
+                beta = torch.cholesky_solve(y, chol).squeeze(-1)
+                eye = torch.eye(chol.shape[-1], dtype=chol.dtype).expand_as(chol)
+                k_inv = torch.cholesky_solve(eye, chol)
+            self._posterior = Posterior(chol=chol, beta=beta, k_inv=k_inv)
+        return self._posterior
+
+    def predict(self, inputs, agent, observation_noise: bool = False):
+        """GPyTorch's posterior of each output at deterministic inputs for an agent.
+
+        Args:
+            inputs: ``[m, D]`` test inputs.
+            agent: an ``int`` or a ``[m]`` long tensor of agent indices.
+            observation_noise: add the noise variance (predict observations, not the latent).
+
+        Returns:
+            ``(mean [m, E], var [m, E])``.
+        """
+        gp = self._require_data()
+        x = as_float64(inputs, "inputs", ndim=2)
+        d = self.train_inputs.shape[1]
+        if x.shape[1] != d:
+            raise ValueError(f"inputs must have {d} columns, got {x.shape[1]}")
+        a = torch.as_tensor(agent).long()
+        a = a.expand(x.shape[0]) if a.dim() == 0 else a
+        if a.shape != (x.shape[0],):
+            raise ValueError(f"agent must be an int or a [{x.shape[0]}] tensor, got shape {tuple(a.shape)}")
+        self._check_agent(a)
+        gp.eval()
+        e = self.num_outputs
+        with torch.no_grad(), gpytorch.settings.fast_pred_var(False), gpytorch.settings.max_cholesky_size(10**6):
+            out = gp(self._stack(x, a, e))
+            if observation_noise:
+                out = gp.likelihood(out)
+            mean, var = out.mean.mT, out.variance.mT
+        return mean, var.clamp(min=0.0)

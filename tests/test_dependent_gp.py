@@ -1,0 +1,161 @@
+import math
+
+import pytest
+import torch
+from conftest import icm_data
+
+from fleet_rl import DependentGP
+
+
+@pytest.mark.parametrize("rho", [0.0, 0.5, 0.9])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_recovers_known_correlation(rho, seed):
+    x, y, t = icm_data(rho, seed=seed)
+    model = DependentGP(2).fit(x, y, t)
+    assert abs(model.correlation[0, 1].item() - rho) <= 0.1
+
+
+@pytest.mark.parametrize("coupling, expected", [("pooled", torch.ones(2, 2)), ("independent", torch.eye(2))])
+def test_fixed_couplings_keep_c(coupling, expected):
+    x, y, t = icm_data(0.5, n=40, outputs=2)
+    model = DependentGP(2, coupling=coupling).fit(x, y, t)
+    torch.testing.assert_close(model.correlation.detach(), expected, atol=1e-15, rtol=0)
+    assert not model.task_kernel.raw_angles.requires_grad
+
+
+def test_pooled_equals_single_task_gp():
+    """With C all-ones the agent labels are irrelevant: predictions equal an unlabelled fit's."""
+    x, y, t = icm_data(0.5, n=30, outputs=2)
+    hyp = dict(
+        lengthscales=torch.tensor([[0.6, 0.8], [1.0, 0.5]]),
+        signal_variances=torch.tensor([1.2, 0.7]),
+        noise_variances=torch.tensor([0.01, 0.02]),
+    )
+    pooled = DependentGP(2, coupling="pooled").set_data(x, y, t).set_hyperparameters(**hyp)
+    single = DependentGP(1, coupling="pooled").set_data(x, y, torch.zeros_like(t)).set_hyperparameters(**hyp)
+    xs = torch.randn(7, 2)
+    for a, b in zip(pooled.predict(xs, 1), single.predict(xs, 0), strict=True):
+        torch.testing.assert_close(a, b, atol=1e-12, rtol=0)
+
+
+def test_per_output_correlation():
+    x, y, t = icm_data(0.9, n=50, outputs=2)
+    model = DependentGP(2, shared_correlation=False, fit_iterations=50).fit(x, y, t)
+    assert model.correlation.shape == (2, 2, 2)
+    assert model.correlation_per_output().shape == (2, 2, 2)
+
+
+def test_predict_matches_posterior_formula():
+    x, y, t = icm_data(0.5, n=30, outputs=2)
+    model = DependentGP(2).set_data(x, y, t).set_hyperparameters(correlation=torch.tensor([[1.0, 0.3], [0.3, 1.0]]))
+    xs = torch.randn(5, 2)
+    mean, var = model.predict(xs, 1)
+    post = model.posterior()
+    c = model.correlation.detach()[1, t]  # [n]
+    for e in range(2):
+        ls = model.lengthscales[e].detach()
+        kxs = model.signal_variances[e].detach() * torch.exp(-0.5 * torch.cdist(xs / ls, x / ls) ** 2) * c
+        torch.testing.assert_close(mean[:, e], kxs @ post.beta[e], atol=1e-10, rtol=0)
+        v = model.signal_variances[e].detach() - ((kxs @ post.k_inv[e]) * kxs).sum(-1)
+        torch.testing.assert_close(var[:, e], v, atol=1e-9, rtol=0)
+
+
+def test_accessor_shapes():
+    x, y, t = icm_data(0.5, n=20, outputs=3)
+    m = DependentGP(2).set_data(x, y, t)
+    assert m.train_inputs.shape == (40, 2) and m.train_targets.shape == (40, 3)
+    assert m.train_agents.dtype == torch.long and m.lengthscales.shape == (3, 2)
+    assert m.signal_variances.shape == (3,) and m.noise_variances.shape == (3,)
+    p = m.posterior()
+    assert p.chol.shape == (3, 40, 40) and p.beta.shape == (3, 40) and p.k_inv.shape == (3, 40, 40)
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["duplicated_inputs", "constant_targets", "single_sample_agent"],
+)
+def test_degenerate_data_never_nan(case):
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(30, 3, generator=g)
+    y = torch.randn(30, 2, generator=g)
+    t = torch.randint(0, 2, (30,), generator=g)
+    if case == "duplicated_inputs":
+        x = torch.cat([x[:10]] * 3)
+    elif case == "constant_targets":
+        y = torch.full_like(y, 0.3)
+    else:
+        t = torch.zeros(30, dtype=torch.long)
+        t[-1] = 1
+    try:
+        model = DependentGP(2).fit(x, y, t)
+    except (ValueError, RuntimeError) as err:  # a clear error is acceptable, NaN is not
+        assert str(err)
+        return
+    mean, var = model.predict(x[:5], 1)
+    assert torch.isfinite(mean).all() and torch.isfinite(var).all()
+    assert torch.isfinite(model.correlation).all()
+
+
+def test_cholesky_failure_names_output():
+    x, y, t = icm_data(0.5, n=10, outputs=2)
+    m = DependentGP(2, max_jitter_tries=0).set_data(x, y, t)
+    k = torch.eye(20).repeat(2, 1, 1)
+    k[1] = -k[1]
+    with pytest.raises(RuntimeError, match="output 1"):
+        m._cholesky(k)
+
+
+@pytest.mark.parametrize(
+    "kwargs, msg",
+    [
+        (dict(inputs=torch.randn(10, 2), targets=torch.randn(9, 1), agents=torch.zeros(10).long()), "same length"),
+        (dict(inputs=torch.randn(10, 2), targets=torch.randn(10, 1), agents=torch.full((10,), 2)), "out of range"),
+        (dict(inputs=torch.randn(10, 2), targets=torch.randn(10, 1), agents=torch.full((10,), -1)), "out of range"),
+        (dict(inputs=torch.full((10, 2), math.nan), targets=torch.randn(10, 1), agents=torch.zeros(10).long()), "NaN"),
+        (dict(inputs=torch.randn(10, 2), targets=torch.full((10, 1), math.inf), agents=torch.zeros(10).long()), "NaN"),
+        (dict(inputs=torch.randn(10), targets=torch.randn(10, 1), agents=torch.zeros(10).long()), "2 dimensions"),
+    ],
+)
+def test_bad_input_raises_value_error(kwargs, msg):
+    with pytest.raises(ValueError, match=msg) as info:
+        DependentGP(2).fit(**kwargs)
+    assert "\n" not in str(info.value)
+
+
+def test_bad_constructor_and_predict_arguments():
+    with pytest.raises(ValueError, match="num_agents"):
+        DependentGP(0)
+    with pytest.raises(ValueError, match="coupling"):
+        DependentGP(2, coupling="shared")
+    x, y, t = icm_data(0.5, n=10, outputs=1)
+    m = DependentGP(2).set_data(x, y, t)
+    with pytest.raises(ValueError, match="out of range"):
+        m.predict(x[:2], 5)
+    with pytest.raises(ValueError, match="columns"):
+        m.predict(torch.randn(2, 3), 0)
+
+
+def test_marginal_likelihood_matches_gpytorch_and_gradcheck():
+    import gpytorch
+
+    from fleet_rl.models.exact_mll import exact_mll
+
+    x, y, t = icm_data(0.5, n=15, outputs=2)
+    m = DependentGP(2).set_data(x, y, t).set_hyperparameters(correlation=torch.tensor([[1.0, 0.4], [0.4, 1.0]]))
+    gp = m._gp
+    gp.train()
+    with gpytorch.settings.max_cholesky_size(10**6):
+        ref = gpytorch.mlls.ExactMarginalLogLikelihood(gp.likelihood, gp)(gp(*gp.train_inputs), gp.train_targets)
+    # GPyTorch averages over the n samples and the E batch members
+    assert abs(m.marginal_log_likelihood().item() - ref.sum().item() * 30) < 1e-9
+
+    g = torch.Generator().manual_seed(0)
+    ls = (torch.rand(2, 2, generator=g) + 0.5).requires_grad_()
+    sf2 = (torch.rand(2, generator=g) + 0.5).requires_grad_()
+    sn2 = (0.1 * torch.rand(2, generator=g) + 0.05).requires_grad_()
+    b = torch.randn(2, 2, generator=g).requires_grad_()
+
+    def f(ls, sf2, sn2, b):
+        return exact_mll(x[:12], t[:12], y[:12].T, ls, sf2, sn2, (b @ b.T + torch.eye(2)).expand(2, 2, 2))
+
+    assert torch.autograd.gradcheck(f, (ls, sf2, sn2, b))
