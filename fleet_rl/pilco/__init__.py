@@ -1,0 +1,1 @@
+"""PILCO: transforms, RBF policy, reward, moment-matched rollout and policy search."""
