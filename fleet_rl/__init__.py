@@ -4,6 +4,7 @@ Importing the package registers the gymnasium environments ``fleet_rl/PendulumSw
 and ``fleet_rl/CartPoleSwingUp-v0``.
 """
 
+import fleet_rl.envs  # noqa: F401  (registers the gymnasium environments)
 from fleet_rl.kernels import SphericalCoregionalizationKernel
 from fleet_rl.models import DependentGP
 

@@ -32,6 +32,7 @@ from gpytorch.kernels import RBFKernel, ScaleKernel
 from fleet_rl._checks import as_float64
 from fleet_rl.kernels import SphericalCoregionalizationKernel
 from fleet_rl.models.exact_mll import exact_mll, robust_cholesky
+from fleet_rl.models.moments import PredictiveTerms, moment_match
 
 __all__ = ["DependentGP", "Coupling", "Posterior"]
 
@@ -120,6 +121,7 @@ class DependentGP(torch.nn.Module):
         self._gp: _BatchedExactGP | None = None
         self._posterior: Posterior | None = None
         self._input_std: torch.Tensor | None = None
+        self.predict_chunk = 1024
 
     # ------------------------------------------------------------------ data and modules
     def _check_data(self, inputs, targets, agents):
@@ -422,9 +424,67 @@ class DependentGP(torch.nn.Module):
         self._check_agent(a)
         gp.eval()
         e = self.num_outputs
+        means, variances = [], []
         with torch.no_grad(), gpytorch.settings.fast_pred_var(False), gpytorch.settings.max_cholesky_size(10**6):
-            out = gp(self._stack(x, a, e))
-            if observation_noise:
-                out = gp.likelihood(out)
-            mean, var = out.mean.mT, out.variance.mT
+            # chunks keep GPyTorch's test-test covariance small
+            for xc, ac in zip(x.split(self.predict_chunk), a.split(self.predict_chunk), strict=True):
+                out = gp(self._stack(xc, ac, e))
+                if observation_noise:
+                    out = gp.likelihood(out)
+                means.append(out.mean.mT)
+                variances.append(out.variance.mT)
+        mean, var = torch.cat(means), torch.cat(variances)
         return mean, var.clamp(min=0.0)
+
+    # ------------------------------------------------------------------ moment matching
+    def predictive_terms(self, agent: int) -> PredictiveTerms:
+        """Weights and inverse for moment matching the predictions of ``agent`` (exact model).
+
+        The agent's row ``c = C[agent, t_j]`` weights every training point: ``beta~ = c ∘ beta``,
+        ``K~^{-1} = (c c^T) ∘ K^{-1}``. All tensors are detached (the model is fixed during policy
+        search).
+        """
+        agent = self._agent_index(agent)
+        post = self.posterior()
+        with torch.no_grad():
+            corr = self.task_kernel.covar_matrix.detach().expand(self.num_outputs, self.num_agents, self.num_agents)
+            c = corr[:, agent, :][:, self.train_agents]  # [E, n]
+            return PredictiveTerms(
+                inputs=self.train_inputs.detach(),
+                beta=c * post.beta,
+                lengthscales=self.lengthscales.detach(),
+                signal_var=self.signal_variances.detach(),
+                k_inv=c.unsqueeze(-1) * post.k_inv * c.unsqueeze(-2),
+                prior_scale=corr[:, agent, agent],
+                noise_var=self.noise_variances.detach(),
+            )
+
+    def _agent_index(self, agent) -> int:
+        a = int(agent)
+        if a != agent or not 0 <= a < self.num_agents:
+            raise ValueError(f"agent index {agent} out of range for {self.num_agents} agents")
+        return a
+
+    def predict_moments(self, mean, cov, agent: int, observation_noise: bool = False):
+        """Exact predictive moments of the state difference for a Gaussian input.
+
+        Args:
+            mean: ``[D]`` or ``[B, D]`` input mean.
+            cov: ``[D, D]`` or ``[B, D, D]`` input covariance.
+            agent: the agent whose process predicts.
+            observation_noise: add the noise variances (observations instead of the latent).
+
+        Returns:
+            ``(mean [E], cov [E, E], cross [D, E])`` (with a leading ``B`` for batched input), where
+            ``cross = Cov[x, Δ]`` itself.
+        """
+        m = torch.as_tensor(mean, dtype=torch.float64)
+        s = torch.as_tensor(cov, dtype=torch.float64)
+        single = m.dim() == 1
+        m, s = (m.unsqueeze(0), s.unsqueeze(0)) if single else (m, s)
+        d = self.train_inputs.shape[1]
+        if m.shape[-1] != d or s.shape[-2:] != (d, d) or s.shape[0] != m.shape[0]:
+            raise ValueError(f"mean must be [B, {d}] and cov [B, {d}, {d}], got {tuple(m.shape)}, {tuple(s.shape)}")
+        mu, sigma, v = moment_match(self.predictive_terms(agent), m, s, observation_noise)
+        cross = s @ v
+        return (mu[0], sigma[0], cross[0]) if single else (mu, sigma, cross)

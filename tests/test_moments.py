@@ -1,0 +1,124 @@
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from fleet_rl import DependentGP
+from fleet_rl.models.moments import PredictiveTerms, _PairContraction, moment_match
+
+VECTORS = Path(__file__).resolve().parents[2] / "shared" / "vectors" / "pilco_reference_vectors.json"
+
+
+def _reference():
+    if not VECTORS.exists():
+        pytest.skip(f"reference vectors not found at {VECTORS}")
+    return json.loads(VECTORS.read_text())
+
+
+def _t(x):
+    return torch.tensor(x, dtype=torch.float64)
+
+
+def _gp0_model(num_agents=1):
+    g = _reference()["gp0"]
+    x, y = _t(g["inputs"]), _t(g["targets"])
+    m = DependentGP(num_agents, coupling="pooled").set_data(x, y, torch.arange(len(x)) % num_agents)
+    m.set_hyperparameters(
+        lengthscales=_t(g["log_lengthscales"]).exp(),
+        signal_variances=(2 * _t(g["log_signal_std"])).exp(),
+        noise_variances=(2 * _t(g["log_noise_std"])).exp(),
+    )
+    return m, g
+
+
+@pytest.mark.parametrize("num_agents, agent", [(1, 0), (3, 2)])
+def test_pooled_matches_pilco_gp0(num_agents, agent):
+    m, g = _gp0_model(num_agents)
+    mu, s, c = m.predict_moments(_t(g["input_mean"]), _t(g["input_cov"]), agent)
+    torch.testing.assert_close(mu, _t(g["output_mean"]), atol=1e-8, rtol=0)
+    torch.testing.assert_close(s, _t(g["output_cov"]), atol=1e-8, rtol=0)
+    torch.testing.assert_close(c, _t(g["input_output_cov"]), atol=1e-8, rtol=0)
+
+
+def test_pooled_equals_single_task_to_1e10():
+    m1, g = _gp0_model(1)
+    m3, _ = _gp0_model(3)
+    args = (_t(g["input_mean"]), _t(g["input_cov"]))
+    for a, b in zip(m1.predict_moments(*args, 0), m3.predict_moments(*args, 1), strict=True):
+        torch.testing.assert_close(a, b, atol=1e-10, rtol=0)
+
+
+def _dependent_model():
+    g = torch.Generator().manual_seed(5)
+    n, d = 60, 3
+    x = torch.randn(n, d, generator=g)
+    t = torch.arange(n) % 3
+    y = torch.stack([torch.sin(x[:, 0]) + 0.2 * t, torch.cos(x[:, 1]) * x[:, 2]], -1)
+    y = y + 0.05 * torch.randn(n, 2, generator=g)
+    corr = torch.tensor([[1.0, 0.8, 0.3], [0.8, 1.0, 0.5], [0.3, 0.5, 1.0]])
+    m = DependentGP(3).set_data(x, y, t)
+    m.set_hyperparameters(
+        lengthscales=torch.tensor([[1.0, 1.5, 2.0], [1.8, 0.9, 1.2]]),
+        signal_variances=torch.tensor([1.0, 0.6]),
+        noise_variances=torch.tensor([0.01, 0.02]),
+        correlation=corr,
+    )
+    return m
+
+
+@pytest.mark.parametrize("agent", [0, 1, 2])
+def test_moments_match_monte_carlo(agent):
+    m = _dependent_model()
+    mean = torch.tensor([0.2, -0.3, 0.1])
+    a = torch.tensor([[0.3, 0.1, 0.0], [0.0, 0.25, 0.05], [0.1, 0.0, 0.2]])
+    cov = a @ a.T
+    mu, s, c = m.predict_moments(mean, cov, agent)
+    g = torch.Generator().manual_seed(agent)
+    n = 200_000
+    xs = mean + torch.randn(n, 3, generator=g) @ torch.linalg.cholesky(cov).T
+    fm, fv = m.predict(xs, agent)
+    mc_mean = fm.mean(0)
+    mc_cov = torch.cov(fm.T) + torch.diag(fv.mean(0))  # law of total variance (outputs independent given x)
+    mc_cross = ((xs - xs.mean(0)).T @ (fm - mc_mean)) / (n - 1)
+    se = (fm.std(0) / n**0.5).max().item()
+    torch.testing.assert_close(mu, mc_mean, atol=5 * se, rtol=0)
+    torch.testing.assert_close(s, mc_cov, atol=5e-3, rtol=0)
+    torch.testing.assert_close(c, mc_cross, atol=3e-3, rtol=0)
+
+
+def test_pair_contraction_gradcheck():
+    g = torch.Generator().manual_seed(0)
+    b, p, n, d, e = 2, 3, 5, 2, 2
+    args = [
+        (-torch.rand(b, p, n, generator=g)).requires_grad_(),
+        (-torch.rand(b, p, n, generator=g)).requires_grad_(),
+        (0.3 * torch.randn(b, p, n, d, generator=g)).requires_grad_(),
+        (0.3 * torch.randn(b, p, n, d, generator=g)).requires_grad_(),
+        torch.randn(p, n, generator=g).requires_grad_(),
+        torch.randn(p, n, generator=g).requires_grad_(),
+    ]
+    k_inv = torch.randn(e, n, n, generator=g)
+    k_inv = k_inv + k_inv.mT
+    assert torch.autograd.gradcheck(lambda *a: _PairContraction.apply(*a, k_inv), args)
+    assert torch.autograd.gradcheck(lambda *a: _PairContraction.apply(*a, None)[0], args)
+
+
+def test_moment_match_gradcheck_in_mean_and_cov():
+    m = _dependent_model()
+    terms = m.predictive_terms(1)
+    terms = PredictiveTerms(
+        terms.inputs[:15],
+        terms.beta[:, :15],
+        terms.lengthscales,
+        terms.signal_var,
+        terms.k_inv[:, :15, :15],
+        terms.prior_scale,
+    )
+    mean = torch.tensor([[0.2, -0.3, 0.1]], requires_grad=True)
+    a = torch.tensor([[0.3, 0.1, 0.0], [0.0, 0.25, 0.05], [0.1, 0.0, 0.2]], requires_grad=True)
+
+    def f(mean, a):
+        return moment_match(terms, mean, (a @ a.T).unsqueeze(0))
+
+    assert torch.autograd.gradcheck(f, (mean, a))
