@@ -1,0 +1,122 @@
+"""The single-agent PILCO loop: a random episode, then fit → optimise → run → add samples.
+
+References:
+    M. P. Deisenroth and C. E. Rasmussen. PILCO. ICML 2011, Algorithm 1.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from fleet_rl.models import DependentGP
+from fleet_rl.pilco.policy import RBFPolicy
+from fleet_rl.pilco.rollout import TaskSpec, augment_state
+from fleet_rl.pilco.search import optimise_policy
+
+__all__ = ["Episode", "run_episode", "transitions", "make_policy", "pilco", "EpisodeResult"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Episode:
+    """One real episode: ``states [H + 1, S]`` (observed), ``actions [H, U]``, ``rewards [H]``."""
+
+    states: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+
+    @property
+    def ret(self) -> float:
+        return float(self.rewards.sum())
+
+
+def run_episode(env, spec: TaskSpec, horizon: int, policy: RBFPolicy | None, rng: np.random.Generator, seed: int):
+    """Run ``horizon`` steps with ``policy`` (uniform random actions in ±u_max when ``None``)."""
+    obs, _ = env.reset(seed=seed)
+    states, actions, rewards = [obs], [], []
+    for _ in range(horizon):
+        if policy is None:
+            a = rng.uniform(-spec.u_max, spec.u_max, size=1)
+        else:
+            with torch.no_grad():
+                z = augment_state(torch.as_tensor(obs, dtype=torch.float64), spec.angles)
+                a = policy(z[list(spec.policy_inputs)].unsqueeze(0))[0].numpy()
+        obs, r, _, _, _ = env.step(a)
+        states.append(obs)
+        actions.append(np.asarray(a, dtype=np.float64).reshape(-1))
+        rewards.append(r)
+    return Episode(np.array(states), np.array(actions), np.array(rewards))
+
+
+def transitions(episodes: list[Episode], spec: TaskSpec) -> tuple[torch.Tensor, torch.Tensor]:
+    """GP training data of episodes: ``inputs [n, D]`` (selected augmented state + action), ``targets [n, S]``."""
+    xs, ys = [], []
+    for ep in episodes:
+        s = torch.as_tensor(ep.states, dtype=torch.float64)
+        z = augment_state(s[:-1], spec.angles)[:, list(spec.gp_inputs)]
+        xs.append(torch.cat([z, torch.as_tensor(ep.actions, dtype=torch.float64)], -1))
+        ys.append(s[1:] - s[:-1])
+    return torch.cat(xs), torch.cat(ys)
+
+
+def make_policy(spec: TaskSpec, num_basis: int, generator: torch.Generator, squash: str = "sin") -> RBFPolicy:
+    """An RBF policy with centres drawn from the start distribution's augmented state (as PILCO)."""
+    chol = torch.linalg.cholesky(spec.start_cov)
+    s = spec.start_mean + torch.randn(num_basis, spec.state_dim, generator=generator, dtype=torch.float64) @ chol.T
+    centres = augment_state(s, spec.angles)[:, list(spec.policy_inputs)]
+    return RBFPolicy(len(spec.policy_inputs), 1, spec.u_max, num_basis, squash, centres, generator)
+
+
+@dataclass
+class EpisodeResult:
+    """Per-episode record of :func:`pilco` (episode 0 is the random one)."""
+
+    episode: int
+    ret: float
+    predicted_return: float | None
+    n_train: int
+    fit_seconds: float = 0.0
+    policy_seconds: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+
+def pilco(
+    env,
+    spec: TaskSpec,
+    episodes: int = 7,
+    horizon: int = 40,
+    iterations: int = 75,
+    num_basis: int = 10,
+    seed: int = 0,
+    model_kwargs: dict | None = None,
+    progress: bool | None = None,
+) -> list[EpisodeResult]:
+    """Target-only PILCO: one random episode, then ``episodes`` learned ones.
+
+    Returns:
+        ``episodes + 1`` :class:`EpisodeResult` rows with the real and predicted returns.
+    """
+    rng = np.random.default_rng(seed)
+    gen = torch.Generator().manual_seed(seed)
+    data = [run_episode(env, spec, horizon, None, rng, seed)]
+    results = [EpisodeResult(0, data[0].ret, None, 0)]
+    policy = make_policy(spec, num_basis, gen)
+    for k in range(1, episodes + 1):
+        x, y = transitions(data, spec)
+        t0 = time.perf_counter()
+        model = DependentGP(1, coupling="pooled", **(model_kwargs or {})).fit(
+            x, y, torch.zeros(len(x), dtype=torch.long)
+        )
+        t1 = time.perf_counter()
+        predicted = optimise_policy(policy, model.predictive_terms(0), spec, horizon, iterations, progress=progress)
+        t2 = time.perf_counter()
+        data.append(run_episode(env, spec, horizon, policy, rng, seed + k))
+        results.append(EpisodeResult(k, data[-1].ret, predicted, len(x), t1 - t0, t2 - t1))
+        log.info("episode %d: return %.2f (predicted %.2f), n=%d", k, data[-1].ret, predicted, len(x))
+    return results

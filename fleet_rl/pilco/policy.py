@@ -1,0 +1,100 @@
+"""RBF policy: the mean of a deterministic GP with a few Gaussian basis functions, squashed.
+
+.. math::
+
+    \\tilde\\pi(s) = \\sum_{i=1}^{N} w_i \\exp\\big(-\\tfrac12 (s - \\mu_i)^\\top \\Lambda^{-1} (s - \\mu_i)\\big),
+    \\qquad \\pi(s) = u_{max} \\sin(\\tilde\\pi(s))
+
+(the paper's ``θ_p = [w, μ, Λ]``, ``N = 10``). Its moments under a Gaussian ``s`` are the GP mean
+formulas of :mod:`fleet_rl.models.moments` without noise terms, then the sine squashing.
+
+References:
+    M. P. Deisenroth and C. E. Rasmussen. PILCO. ICML 2011, §3 (policy representation).
+"""
+
+from __future__ import annotations
+
+import torch
+
+from fleet_rl.models.moments import PredictiveTerms, moment_match
+from fleet_rl.pilco.transforms import squash_moments
+
+__all__ = ["RBFPolicy"]
+
+
+class RBFPolicy(torch.nn.Module):
+    """Squashed RBF-network policy.
+
+    Args:
+        input_dim: policy input dimension ``D_p`` (e.g. ``[θ̇, sin θ, cos θ]``: 3).
+        action_dim: ``U`` (1 for both swing-up tasks).
+        u_max: action bound(s).
+        num_basis: ``N`` basis functions (10 as in the paper).
+        squash: ``"sin"`` or ``"gsat"`` (pilco-matlab's).
+        centres: optional ``[N, D_p]`` initial centres (PILCO draws them from the start
+            distribution); default standard normal draws from ``generator``.
+        generator: seeds the initial centres and the small initial weights ``N(0, 0.1^2)``.
+
+    Shapes:
+        ``forward(s [B, D_p]) -> u [B, U]``; ``moments(m [B, D_p], S [B, D_p, D_p])``.
+    """
+
+    def __init__(
+        self,
+        input_dim: int,
+        action_dim: int = 1,
+        u_max: float = 1.0,
+        num_basis: int = 10,
+        squash: str = "sin",
+        centres: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ):
+        super().__init__()
+        if num_basis < 1 or input_dim < 1 or action_dim < 1:
+            raise ValueError("input_dim, action_dim and num_basis must be >= 1")
+        if squash not in ("sin", "gsat"):
+            raise ValueError(f"squash must be 'sin' or 'gsat', got {squash!r}")
+        if centres is None:
+            centres = torch.randn(num_basis, input_dim, generator=generator, dtype=torch.float64)
+        centres = torch.as_tensor(centres, dtype=torch.float64)
+        if centres.shape != (num_basis, input_dim):
+            raise ValueError(f"centres must be [{num_basis}, {input_dim}], got {tuple(centres.shape)}")
+        self.squash = squash
+        self.register_buffer("u_max", torch.as_tensor(u_max, dtype=torch.float64).expand(action_dim).clone())
+        self.centres = torch.nn.Parameter(centres.clone())
+        self.weights = torch.nn.Parameter(
+            0.1 * torch.randn(num_basis, action_dim, generator=generator, dtype=torch.float64)
+        )
+        self.log_lengthscales = torch.nn.Parameter(torch.zeros(input_dim, dtype=torch.float64))
+
+    @property
+    def action_dim(self) -> int:
+        return self.weights.shape[1]
+
+    def _terms(self) -> PredictiveTerms:
+        u = self.action_dim
+        ls = torch.exp(self.log_lengthscales).expand(u, -1)
+        return PredictiveTerms(self.centres, self.weights.T, ls, torch.ones(u, dtype=torch.float64))
+
+    def unsquashed(self, s: torch.Tensor) -> torch.Tensor:
+        """``[B, D_p] -> [B, U]`` RBF network output before squashing."""
+        ls = torch.exp(self.log_lengthscales)
+        r2 = (((s.unsqueeze(-2) - self.centres) / ls) ** 2).sum(-1)  # [B, N]
+        return torch.exp(-0.5 * r2) @ self.weights
+
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        """Deterministic action ``[B, U]`` for policy inputs ``[B, D_p]``."""
+        z = self.unsquashed(s)
+        if self.squash == "sin":
+            return self.u_max * torch.sin(z)
+        return self.u_max * (9 * torch.sin(z) + torch.sin(3 * z)) / 8
+
+    def moments(self, mean: torch.Tensor, cov: torch.Tensor):
+        """Exact action moments for ``s ~ N(mean [B, D_p], cov [B, D_p, D_p])``.
+
+        Returns:
+            ``(mean [B, U], cov [B, U, U], v [B, D_p, U])`` with ``Cov[s, u] = cov @ v``.
+        """
+        m, s, v = moment_match(self._terms(), mean, cov)
+        mu, su, vu = squash_moments(m, s, self.u_max, self.squash)
+        return mu, su, v @ vu

@@ -1,0 +1,190 @@
+"""Moment-matched propagation of a Gaussian state through policy and dynamics GP (design.md §4).
+
+One step, for ``s_t ~ N(μ_t, Σ_t)``:
+
+1. augment the angles with sin/cos (exact moments, :func:`~fleet_rl.pilco.transforms.trig_moments`);
+2. action moments from the RBF policy and squashing, with their cross-covariance with the state;
+3. the joint Gaussian of the GP input ``x = [selected augmented dims, u]``;
+4. moment matching through the GP of the chosen agent gives ``Δ``;
+5. ``μ_{t+1} = μ_t + μ_Δ``, ``Σ_{t+1} = Σ_t + Σ_Δ + Cov[s, Δ] + Cov[s, Δ]^T``.
+
+All cross-covariances are chained in PILCO's ``S^{-1} Cov`` form inside a growing joint Gaussian
+(:class:`_Joint`), as pilco-matlab's ``propagate.m`` does. The expected return is
+``V = Σ_{t=1..H} E[R(s_t)]`` with the saturating reward of the pole tip, an exact function of the
+augmented state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+from fleet_rl.models.moments import PredictiveTerms, moment_match
+from fleet_rl.pilco.reward import DEFAULT_WIDTH, expected_saturating_reward
+from fleet_rl.pilco.transforms import trig_moments
+
+__all__ = ["TaskSpec", "rollout", "augment_state", "RolloutError"]
+
+
+class RolloutError(FloatingPointError):
+    """A NaN or inf appeared in a rollout (raised instead of feeding the optimiser)."""
+
+
+@dataclass
+class TaskSpec:
+    """How a control task's state maps to GP inputs, policy inputs and reward.
+
+    The augmented state is ``[s (S dims), sin s_a1, cos s_a1, sin s_a2, ...]`` for the angle dims
+    ``angles``.
+
+    Attributes:
+        state_dim: ``S``.
+        angles: indices of angle dims.
+        gp_inputs: indices into the augmented state fed to the GP (the action is appended).
+        policy_inputs: indices into the augmented state fed to the policy.
+        tip: ``[2, S + 2 * len(angles)]`` linear map from the augmented state to the pole tip.
+        target: ``[2]`` target tip position.
+        u_max: action bound.
+        reward_width: ``w`` of the saturating reward.
+        start_mean, start_cov: ``[S]``, ``[S, S]`` start-state distribution.
+    """
+
+    state_dim: int
+    angles: tuple[int, ...]
+    gp_inputs: tuple[int, ...]
+    policy_inputs: tuple[int, ...]
+    tip: torch.Tensor
+    target: torch.Tensor
+    u_max: float
+    reward_width: float = DEFAULT_WIDTH
+    start_mean: torch.Tensor = field(default=None)
+    start_cov: torch.Tensor = field(default=None)
+
+    def __post_init__(self):
+        s = self.state_dim
+        if self.start_mean is None:
+            self.start_mean = torch.zeros(s, dtype=torch.float64)
+        if self.start_cov is None:
+            self.start_cov = 0.01 * torch.eye(s, dtype=torch.float64)
+        self.tip = torch.as_tensor(self.tip, dtype=torch.float64)
+        self.target = torch.as_tensor(self.target, dtype=torch.float64)
+
+    @property
+    def aug_dim(self) -> int:
+        return self.state_dim + 2 * len(self.angles)
+
+    @classmethod
+    def pendulum(cls, length: float = 1.0, u_max: float = 2.5, reward_width: float = DEFAULT_WIDTH) -> TaskSpec:
+        """State ``[θ, θ̇]``; GP and policy see ``[θ̇, sin θ, cos θ]``; tip ``(l sin θ, -l cos θ)``."""
+        tip = torch.tensor([[0.0, 0.0, length, 0.0], [0.0, 0.0, 0.0, -length]])
+        return cls(2, (0,), (1, 2, 3), (1, 2, 3), tip, torch.tensor([0.0, length]), u_max, reward_width)
+
+    @classmethod
+    def cartpole(cls, length: float = 0.5, u_max: float = 10.0, reward_width: float = DEFAULT_WIDTH) -> TaskSpec:
+        """State ``[x, ẋ, θ, θ̇]``; GP and policy see ``[x, ẋ, θ̇, sin θ, cos θ]``; tip ``(x + l sin θ, -l cos θ)``."""
+        tip = torch.tensor([[1.0, 0.0, 0.0, 0.0, length, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, -length]])
+        return cls(4, (2,), (0, 1, 3, 4, 5), (0, 1, 3, 4, 5), tip, torch.tensor([0.0, length]), u_max, reward_width)
+
+
+def augment_state(s: torch.Tensor, angles: tuple[int, ...]) -> torch.Tensor:
+    """Deterministic augmentation ``[..., S] -> [..., S + 2 len(angles)]``."""
+    parts = [s]
+    for a in angles:
+        parts += [torch.sin(s[..., a : a + 1]), torch.cos(s[..., a : a + 1])]
+    return torch.cat(parts, -1)
+
+
+class _Joint:
+    """Growing joint Gaussian ``N(mean [B, N], cov [B, N, N])`` over derived variables."""
+
+    def __init__(self, mean: torch.Tensor, cov: torch.Tensor):
+        self.mean, self.cov = mean, cov
+
+    def append(self, idx, mean, cov, v) -> None:
+        """Append outputs with moments ``mean [B, K]``, ``cov [B, K, K]`` of a map of dims ``idx``,
+        whose ``v = S_in^{-1} Cov[in, out]`` is ``[B, |idx|, K]``."""
+        cross = self.cov[:, :, idx] @ v  # [B, N, K]
+        top = torch.cat([self.cov, cross], -1)
+        bottom = torch.cat([cross.mT, cov], -1)
+        self.mean = torch.cat([self.mean, mean], -1)
+        self.cov = torch.cat([top, bottom], -2)
+
+    def marginal(self, idx):
+        return self.mean[:, idx], self.cov[:, idx][:, :, idx]
+
+
+def _augment(spec: TaskSpec, mean, cov) -> _Joint:
+    joint = _Joint(mean, cov)
+    for a in spec.angles:
+        m, s, v = trig_moments(mean, cov, a)  # uses the state marginal only
+        joint.append(list(range(spec.state_dim)), m, s, v)
+    return joint
+
+
+def _check(t: torch.Tensor, what: str, step: int) -> None:
+    if not torch.isfinite(t).all():
+        flat = t.reshape(t.shape[0], -1) if t.dim() > 1 else t.reshape(1, -1)
+        bad = (~torch.isfinite(flat)).nonzero()[0, -1].item()
+        raise RolloutError(f"non-finite {what} at rollout step {step} (entry {bad})")
+
+
+def rollout(
+    policy,
+    gp: PredictiveTerms,
+    spec: TaskSpec,
+    horizon: int,
+    start_mean: torch.Tensor | None = None,
+    start_cov: torch.Tensor | None = None,
+):
+    """Propagate the start distribution for ``horizon`` steps and return the expected rewards.
+
+    Args:
+        policy: an :class:`~fleet_rl.pilco.policy.RBFPolicy` (anything with ``moments``).
+        gp: the dynamics GP's :class:`PredictiveTerms` for the agent the policy is optimised through.
+        spec: the task.
+        horizon: ``H`` steps.
+        start_mean, start_cov: ``[B, S]``, ``[B, S, S]`` (default: the spec's, ``B = 1``).
+
+    Returns:
+        ``(rewards [B, H], means [B, H + 1, S], covs [B, H + 1, S, S])``; ``rewards[:, t]`` is
+        ``E[R(s_{t+1})]``.
+
+    Raises:
+        RolloutError: naming the step and entry where a NaN or inf appeared.
+    """
+    if horizon < 1:
+        raise ValueError(f"horizon must be >= 1, got {horizon}")
+    mean = (spec.start_mean if start_mean is None else start_mean).reshape(-1, spec.state_dim)
+    cov = (spec.start_cov if start_cov is None else start_cov).reshape(-1, spec.state_dim, spec.state_dim)
+    s_idx = list(range(spec.state_dim))
+    gp_idx = list(spec.gp_inputs)
+    pol_idx = list(spec.policy_inputs)
+    means, covs, rewards = [mean], [cov], []
+    for t in range(horizon + 1):
+        joint = _augment(spec, mean, cov)
+        if t > 0:
+            pm = joint.mean @ spec.tip.T
+            pc = spec.tip @ joint.cov @ spec.tip.T
+            r = expected_saturating_reward(pm, pc, spec.target, spec.reward_width)
+            _check(r, "expected reward", t)
+            rewards.append(r)
+        if t == horizon:
+            break
+        um, us, uv = policy.moments(*joint.marginal(pol_idx))
+        _check(um, "action mean", t)
+        _check(us, "action covariance", t)
+        joint.append(pol_idx, um, us, uv)
+        u_idx = list(range(joint.mean.shape[-1] - um.shape[-1], joint.mean.shape[-1]))
+        x_idx = gp_idx + u_idx
+        xm, xs = joint.marginal(x_idx)
+        dm, ds, dv = moment_match(gp, xm, xs)
+        _check(dm, "GP mean of output", t)
+        _check(ds, "GP covariance of output", t)
+        cross = joint.cov[:, s_idx][:, :, x_idx] @ dv  # Cov[s, Δ]  [B, S, E]
+        mean = mean + dm
+        cov = cov + ds + cross + cross.mT
+        cov = 0.5 * (cov + cov.mT)
+        means.append(mean)
+        covs.append(cov)
+    return torch.stack(rewards, -1), torch.stack(means, 1), torch.stack(covs, 1)

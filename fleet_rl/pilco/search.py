@@ -1,0 +1,95 @@
+"""Policy search: maximise the moment-matched expected return with L-BFGS (or Adam).
+
+References:
+    M. P. Deisenroth and C. E. Rasmussen. PILCO. ICML 2011, §2.3 (analytic policy gradients).
+"""
+
+from __future__ import annotations
+
+import sys
+
+import torch
+from tqdm.auto import tqdm
+
+from fleet_rl.models.moments import PredictiveTerms
+from fleet_rl.pilco.rollout import TaskSpec, rollout
+
+__all__ = ["expected_return", "optimise_policy"]
+
+
+def expected_return(policy, gp: PredictiveTerms, spec: TaskSpec, horizon: int) -> torch.Tensor:
+    """``V = Σ_{t=1..H} E[R(s_t)]``, averaged over a batch of start distributions (a scalar)."""
+    rewards, _, _ = rollout(policy, gp, spec, horizon)
+    return rewards.sum(-1).mean()
+
+
+def optimise_policy(
+    policy,
+    gp: PredictiveTerms,
+    spec: TaskSpec,
+    horizon: int,
+    iterations: int = 75,
+    method: str = "lbfgs",
+    lr: float = 0.01,
+    progress: bool | None = None,
+) -> float:
+    """Maximise the expected return of ``policy`` in place through the GP ``gp``.
+
+    Args:
+        policy: the :class:`~fleet_rl.pilco.policy.RBFPolicy` to optimise.
+        gp: predictive terms of the agent whose process the policy is optimised through.
+        spec: the task; horizon: planning horizon ``H``.
+        iterations: L-BFGS iteration cap (PILCO: 75 pendulum, 150 cart-pole) or Adam steps.
+        method: ``"lbfgs"`` (strong-Wolfe line search) or ``"adam"``.
+        progress: show a progress bar (default: only when stderr is a terminal).
+
+    Returns:
+        the best expected return found; the policy is left at the best parameters.
+    """
+    if iterations < 0:
+        raise ValueError(f"iterations must be >= 0, got {iterations}")
+    params = [p for p in policy.parameters() if p.requires_grad]
+    best = {"value": -float("inf"), "state": {k: v.detach().clone() for k, v in policy.state_dict().items()}}
+    show = sys.stderr.isatty() if progress is None else progress
+    bar = tqdm(total=iterations, desc="policy search", leave=False, disable=not show)
+
+    def closure():
+        opt.zero_grad()
+        value = expected_return(policy, gp, spec, horizon)
+        (-value).backward()
+        for p in params:
+            if p.grad is not None and not torch.isfinite(p.grad).all():
+                raise FloatingPointError("non-finite policy gradient")
+        if value.item() > best["value"]:
+            best["value"] = value.item()
+            best["state"] = {k: v.detach().clone() for k, v in policy.state_dict().items()}
+        bar.set_postfix(V=f"{best['value']:.3f}")
+        return -value
+
+    if method == "lbfgs":
+        opt = torch.optim.LBFGS(
+            params,
+            lr=1.0,
+            max_iter=1,
+            line_search_fn="strong_wolfe",
+            history_size=50,
+            tolerance_grad=1e-300,  # the saturating reward has tiny gradients far from the target
+            tolerance_change=1e-300,
+        )
+        steps = iterations
+    elif method == "adam":
+        opt = torch.optim.Adam(params, lr=lr)
+        steps = iterations
+    else:
+        raise ValueError(f"method must be 'lbfgs' or 'adam', got {method!r}")
+    try:
+        if iterations == 0:
+            with torch.no_grad():
+                best["value"] = expected_return(policy, gp, spec, horizon).item()
+        for _ in range(steps):
+            opt.step(closure)
+            bar.update(1)
+    finally:
+        bar.close()
+    policy.load_state_dict(best["state"])
+    return best["value"]

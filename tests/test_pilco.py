@@ -1,0 +1,179 @@
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from fleet_rl.models.moments import PredictiveTerms, moment_match
+from fleet_rl.pilco.policy import RBFPolicy
+from fleet_rl.pilco.reward import expected_saturating_reward, saturating_reward
+from fleet_rl.pilco.rollout import RolloutError, TaskSpec, rollout
+from fleet_rl.pilco.search import expected_return, optimise_policy
+from fleet_rl.pilco.transforms import squash_moments, trig_moments
+
+VECTORS = Path(__file__).resolve().parents[2] / "shared" / "vectors" / "pilco_reference_vectors.json"
+
+
+def _ref(section):
+    if not VECTORS.exists():
+        pytest.skip(f"reference vectors not found at {VECTORS}")
+    return json.loads(VECTORS.read_text())[section]
+
+
+def _t(x):
+    return torch.tensor(x, dtype=torch.float64)
+
+
+def _mc_moments(samples_in, samples_out):
+    n = samples_in.shape[0]
+    mo = samples_out.mean(0)
+    cov = torch.cov(samples_out.T).reshape(samples_out.shape[1], samples_out.shape[1])
+    cross = (samples_in - samples_in.mean(0)).T @ (samples_out - mo) / (n - 1)
+    return mo, cov, cross
+
+
+def test_trig_matches_pilco():
+    r = _ref("trig")
+    m, s, v = trig_moments(_t(r["input_mean"])[None], _t(r["input_cov"])[None], r["angle_index_zero_based"])
+    torch.testing.assert_close(m[0], _t(r["mean_sin_cos"]), atol=1e-8, rtol=0)
+    torch.testing.assert_close(s[0], _t(r["cov_sin_cos"]), atol=1e-8, rtol=0)
+    torch.testing.assert_close(_t(r["input_cov"]) @ v[0], _t(r["input_cross_cov"]), atol=1e-8, rtol=0)
+
+
+def test_sin_squash_matches_pilco():
+    r = _ref("sin_squash")
+    m, s, v = squash_moments(_t([[r["input_mean"]]]), _t([[[r["input_var"]]]]), r["max"])
+    assert abs(m.item() - r["output_mean"]) < 1e-8
+    assert abs(s.item() - r["output_var"]) < 1e-8
+    assert abs(r["input_var"] * v.item() - r["input_output_cov"]) < 1e-8
+
+
+def test_saturating_reward_matches_pilco():
+    r = _ref("sat_cost")
+    w = _t(r["W"])
+    width = (2.0 / w[0, 0]).sqrt().item()
+    assert torch.allclose(w, (2.0 / width**2) * torch.eye(3))
+    e = expected_saturating_reward(_t(r["input_mean"]), _t(r["input_cov"]), _t(r["target"]), width)
+    assert abs((1 - e.item()) - r["expected_cost"]) < 1e-8
+
+
+def _gauss(d, seed):
+    g = torch.Generator().manual_seed(seed)
+    a = 0.4 * torch.randn(d, d, generator=g)
+    return 0.3 * torch.randn(d, generator=g), a @ a.T + 0.05 * torch.eye(d)
+
+
+def _samples(mean, cov, n=400_000, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return mean + torch.randn(n, mean.shape[0], generator=g) @ torch.linalg.cholesky(cov).T
+
+
+def test_trig_and_squash_against_monte_carlo():
+    mean, cov = _gauss(3, 1)
+    xs = _samples(mean, cov)
+    m, s, v = trig_moments(mean[None], cov[None], 2)
+    mm, ms, mc = _mc_moments(xs, torch.stack([torch.sin(xs[:, 2]), torch.cos(xs[:, 2])], -1))
+    torch.testing.assert_close(m[0], mm, atol=4e-3, rtol=0)
+    torch.testing.assert_close(s[0], ms, atol=4e-3, rtol=0)
+    torch.testing.assert_close(cov @ v[0], mc, atol=4e-3, rtol=0)
+    for kind, fn in [
+        ("sin", lambda z: 2.0 * torch.sin(z)),
+        ("gsat", lambda z: 2.0 * (9 * torch.sin(z) + torch.sin(3 * z)) / 8),
+    ]:
+        m, s, v = squash_moments(mean[None, :1], cov[None, :1, :1], 2.0, kind)
+        mm, ms, mc = _mc_moments(xs[:, :1], fn(xs[:, :1]))
+        torch.testing.assert_close(m[0], mm, atol=1e-2, rtol=0)
+        torch.testing.assert_close(s[0], ms, atol=1e-2, rtol=0)
+        torch.testing.assert_close(cov[:1, :1] @ v[0], mc, atol=1e-2, rtol=0)
+
+
+def test_rbf_policy_moments_against_monte_carlo():
+    g = torch.Generator().manual_seed(3)
+    pol = RBFPolicy(3, 1, u_max=2.5, num_basis=10, generator=g)
+    with torch.no_grad():
+        pol.weights.mul_(10.0)
+    mean, cov = _gauss(3, 4)
+    xs = _samples(mean, cov)
+    with torch.no_grad():
+        # the unsquashed RBF output is matched exactly; squashing assumes it Gaussian (as PILCO does)
+        m, s, v = moment_match(pol._terms(), mean[None], cov[None])
+        mm, ms, mc = _mc_moments(xs, pol.unsquashed(xs))
+        torch.testing.assert_close(m[0], mm, atol=1e-2, rtol=0)
+        torch.testing.assert_close(s[0], ms, atol=2e-2, rtol=0)
+        torch.testing.assert_close(cov @ v[0], mc, atol=1e-2, rtol=0)
+        um, us, uv = pol.moments(mean[None], cov[None])
+        sm, ss, sv = squash_moments(m, s, 2.5)
+        torch.testing.assert_close(um, sm)
+        torch.testing.assert_close(us, ss)
+        torch.testing.assert_close(uv, v @ sv)
+
+
+def test_expected_reward_against_monte_carlo():
+    mean, cov = _gauss(2, 5)
+    xs = _samples(mean, cov)
+    target = torch.tensor([0.1, 0.4])
+    e = expected_saturating_reward(mean, cov, target, 0.5)
+    mc = saturating_reward(xs, target, 0.5).mean()
+    assert abs(e.item() - mc.item()) < 3e-3
+
+
+def _toy_gp(spec, n=25, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    d = len(spec.gp_inputs) + 1
+    return PredictiveTerms(
+        inputs=torch.randn(n, d, generator=g),
+        beta=0.1 * torch.randn(spec.state_dim, n, generator=g),
+        lengthscales=1.0 + torch.rand(spec.state_dim, d, generator=g),
+        signal_var=0.5 + torch.rand(spec.state_dim, generator=g),
+        k_inv=torch.eye(n).expand(spec.state_dim, n, n) * 0.01,
+        prior_scale=torch.ones(spec.state_dim),
+    )
+
+
+def test_rollout_gradcheck_wrt_policy_parameters():
+    spec = TaskSpec.pendulum()
+    gp = _toy_gp(spec, n=8)
+    pol = RBFPolicy(3, 1, u_max=2.5, num_basis=3, generator=torch.Generator().manual_seed(0))
+    names = [k for k, _ in pol.named_parameters()]
+
+    def f(*params):
+        for k, p in zip(names, params, strict=True):
+            setattr(pol, k, p)
+        return expected_return(pol, gp, spec, horizon=3)
+
+    params = tuple(p.detach().clone().requires_grad_(True) for p in pol.parameters())
+    for k in names:
+        delattr(pol, k)
+    assert torch.autograd.gradcheck(f, params)
+
+
+def test_rollout_shapes_and_psd():
+    spec = TaskSpec.cartpole()
+    pol = RBFPolicy(5, 1, u_max=10.0, generator=torch.Generator().manual_seed(1))
+    rewards, means, covs = rollout(pol, _toy_gp(spec), spec, horizon=6)
+    assert rewards.shape == (1, 6) and means.shape == (1, 7, 4) and covs.shape == (1, 7, 4, 4)
+    assert (torch.linalg.eigvalsh(covs.detach()) > -1e-10).all()
+    assert ((rewards >= 0) & (rewards <= 1)).all()
+
+
+def test_nan_in_rollout_raises_with_step():
+    spec = TaskSpec.pendulum()
+    gp = _toy_gp(spec)
+    gp.beta[1, 3] = float("nan")
+    pol = RBFPolicy(3, 1, u_max=2.5, generator=torch.Generator().manual_seed(0))
+    with pytest.raises(RolloutError, match="step 0"):
+        rollout(pol, gp, spec, horizon=4)
+    with pytest.raises(RolloutError):
+        optimise_policy(pol, gp, spec, horizon=4, iterations=2, progress=False)
+
+
+def test_policy_search_improves_expected_return():
+    spec = TaskSpec.pendulum()
+    gp = _toy_gp(spec)
+    pol = RBFPolicy(3, 1, u_max=2.5, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        before = expected_return(pol, gp, spec, 10).item()
+    after = optimise_policy(pol, gp, spec, horizon=10, iterations=10, progress=False)
+    with torch.no_grad():
+        assert abs(expected_return(pol, gp, spec, 10).item() - after) < 1e-12
+    assert after >= before
