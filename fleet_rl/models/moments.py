@@ -31,7 +31,11 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["PredictiveTerms", "moment_match", "pair_indices"]
+__all__ = ["PredictiveTerms", "moment_match", "pair_indices", "MomentMatchingError"]
+
+
+class MomentMatchingError(FloatingPointError):
+    """The input distribution or the result is not a valid Gaussian (NaN, inf, not PSD)."""
 
 
 @dataclass
@@ -147,7 +151,9 @@ def moment_match(terms: PredictiveTerms, mean: torch.Tensor, cov: torch.Tensor, 
     inv_ls = 1.0 / ls  # [E, D]
     scaled = nu.unsqueeze(1) * inv_ls[None, :, None, :]  # [B, E, n, D]  nu / l
     bmat = inv_ls[None, :, :, None] * cov.unsqueeze(1) * inv_ls[None, :, None, :] + eye  # [B, E, D, D]
-    bchol = torch.linalg.cholesky(bmat)
+    bchol, info = torch.linalg.cholesky_ex(bmat)
+    if bool((info != 0).any()):
+        raise MomentMatchingError("input covariance is not positive semi-definite (or not finite)")
     t = torch.cholesky_solve(scaled.mT, bchol).mT  # [B, E, n, D] = scaled B^{-1}
     expo = torch.exp(-0.5 * (scaled * t).sum(-1))  # [B, E, n]
     logdet_b = 2 * torch.log(torch.diagonal(bchol, dim1=-2, dim2=-1)).sum(-1)  # [B, E]

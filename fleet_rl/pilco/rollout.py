@@ -20,14 +20,14 @@ from dataclasses import dataclass, field
 
 import torch
 
-from fleet_rl.models.moments import PredictiveTerms, moment_match
+from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms, moment_match
 from fleet_rl.pilco.reward import DEFAULT_WIDTH, expected_saturating_reward
 from fleet_rl.pilco.transforms import trig_moments
 
 __all__ = ["TaskSpec", "rollout", "augment_state", "RolloutError"]
 
 
-class RolloutError(FloatingPointError):
+class RolloutError(MomentMatchingError):
     """A NaN or inf appeared in a rollout (raised instead of feeding the optimiser)."""
 
 
@@ -171,14 +171,20 @@ def rollout(
             rewards.append(r)
         if t == horizon:
             break
-        um, us, uv = policy.moments(*joint.marginal(pol_idx))
+        try:
+            um, us, uv = policy.moments(*joint.marginal(pol_idx))
+        except MomentMatchingError as err:
+            raise RolloutError(f"policy input at rollout step {t}: {err}") from None
         _check(um, "action mean", t)
         _check(us, "action covariance", t)
         joint.append(pol_idx, um, us, uv)
         u_idx = list(range(joint.mean.shape[-1] - um.shape[-1], joint.mean.shape[-1]))
         x_idx = gp_idx + u_idx
         xm, xs = joint.marginal(x_idx)
-        dm, ds, dv = moment_match(gp, xm, xs)
+        try:
+            dm, ds, dv = moment_match(gp, xm, xs)
+        except MomentMatchingError as err:
+            raise RolloutError(f"GP input at rollout step {t}: {err}") from None
         _check(dm, "GP mean of output", t)
         _check(ds, "GP covariance of output", t)
         cross = joint.cov[:, s_idx][:, :, x_idx] @ dv  # Cov[s, Δ]  [B, S, E]

@@ -12,7 +12,9 @@ import torch
 from tqdm.auto import tqdm
 
 from fleet_rl.models.moments import PredictiveTerms
-from fleet_rl.pilco.rollout import TaskSpec, rollout
+from fleet_rl.pilco.rollout import RolloutError, TaskSpec, rollout
+
+_REJECTED = 1e6  # loss reported for a trial step whose rollout is not finite
 
 __all__ = ["expected_return", "optimise_policy"]
 
@@ -39,7 +41,8 @@ def optimise_policy(
         policy: the :class:`~fleet_rl.pilco.policy.RBFPolicy` to optimise.
         gp: predictive terms of the agent whose process the policy is optimised through.
         spec: the task; horizon: planning horizon ``H``.
-        iterations: L-BFGS iteration cap (PILCO: 75 pendulum, 150 cart-pole) or Adam steps.
+        iterations: L-BFGS iteration cap (PILCO: 75 pendulum, 150 cart-pole; at most 1.5x as many
+            evaluations) or Adam steps.
         method: ``"lbfgs"`` (strong-Wolfe line search) or ``"adam"``.
         progress: show a progress bar (default: only when stderr is a terminal).
 
@@ -49,46 +52,60 @@ def optimise_policy(
     if iterations < 0:
         raise ValueError(f"iterations must be >= 0, got {iterations}")
     params = [p for p in policy.parameters() if p.requires_grad]
-    best = {"value": -float("inf"), "state": {k: v.detach().clone() for k, v in policy.state_dict().items()}}
+    best = {
+        "value": -float("inf"),
+        "evaluated": 0,
+        "rejected": 0,
+        "state": {k: v.detach().clone() for k, v in policy.state_dict().items()},
+    }
     show = sys.stderr.isatty() if progress is None else progress
-    bar = tqdm(total=iterations, desc="policy search", leave=False, disable=not show)
+    bar = tqdm(total=None, desc="policy search", leave=False, disable=not show)
 
     def closure():
         opt.zero_grad()
-        value = expected_return(policy, gp, spec, horizon)
+        try:
+            value = expected_return(policy, gp, spec, horizon)
+        except RolloutError:
+            if best["evaluated"] == 0:
+                raise  # the starting point itself is broken: say so instead of optimising
+            # a line-search trial step left the region where the rollout is finite: report a very
+            # poor, finite value (zero gradient) so that the line search contracts the step
+            best["rejected"] += 1
+            return torch.tensor(_REJECTED, dtype=torch.float64)
         (-value).backward()
         for p in params:
             if p.grad is not None and not torch.isfinite(p.grad).all():
                 raise FloatingPointError("non-finite policy gradient")
+        best["evaluated"] += 1
         if value.item() > best["value"]:
             best["value"] = value.item()
             best["state"] = {k: v.detach().clone() for k, v in policy.state_dict().items()}
         bar.set_postfix(V=f"{best['value']:.3f}")
+        bar.update(1)
         return -value
 
-    if method == "lbfgs":
-        opt = torch.optim.LBFGS(
-            params,
-            lr=1.0,
-            max_iter=1,
-            line_search_fn="strong_wolfe",
-            history_size=50,
-            tolerance_grad=1e-300,  # the saturating reward has tiny gradients far from the target
-            tolerance_change=1e-300,
-        )
-        steps = iterations
-    elif method == "adam":
-        opt = torch.optim.Adam(params, lr=lr)
-        steps = iterations
-    else:
-        raise ValueError(f"method must be 'lbfgs' or 'adam', got {method!r}")
     try:
         if iterations == 0:
             with torch.no_grad():
                 best["value"] = expected_return(policy, gp, spec, horizon).item()
-        for _ in range(steps):
+        elif method == "lbfgs":
+            opt = torch.optim.LBFGS(
+                params,
+                lr=1.0,
+                max_iter=iterations,
+                max_eval=int(iterations * 1.5) + 1,
+                line_search_fn="strong_wolfe",
+                history_size=50,
+                tolerance_grad=1e-300,  # the saturating reward has tiny gradients far from the target
+                tolerance_change=1e-300,
+            )
             opt.step(closure)
-            bar.update(1)
+        elif method == "adam":
+            opt = torch.optim.Adam(params, lr=lr)
+            for _ in range(iterations):
+                opt.step(closure)
+        else:
+            raise ValueError(f"method must be 'lbfgs' or 'adam', got {method!r}")
     finally:
         bar.close()
     policy.load_state_dict(best["state"])
