@@ -36,6 +36,67 @@ def bench_fit(args) -> None:
     )
 
 
+def _timed(fn, repeats):
+    """Best wall time of ``repeats`` calls (after one warm-up call)."""
+    fn()
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def bench_moments(args) -> None:
+    import resource
+
+    from fleet_rl.models.moments import moment_match, prepare
+    from fleet_rl.pilco.policy import RBFPolicy
+    from fleet_rl.pilco.rollout import TaskSpec, rollout
+
+    torch.set_num_threads(args.threads)
+    e, d, h = 4, 5, args.horizon
+    spec = TaskSpec.cartpole()  # 4 outputs; GP input: 5 augmented-state dims + 1 action
+    spec_inputs = len(spec.gp_inputs) + 1
+    print(
+        f"moments: E={e} outputs, {spec_inputs} GP inputs (bench spec: {d} state-action dims + action), "
+        f"float64, {args.threads} threads, best of {args.repeats}"
+    )
+    for n in args.n:
+        g = torch.Generator().manual_seed(0)
+        a = 3
+        corr = torch.full((a, a), 0.8, dtype=torch.float64) + 0.2 * torch.eye(a, dtype=torch.float64)
+        x, y, t = sample_icm(
+            corr, n // a + 1, num_inputs=spec_inputs, num_outputs=e, lengthscale=1.5, shared_inputs=False, seed=1
+        )
+        x, y, t = x[:n], 0.3 * y[:n], t[:n]
+        model = DependentGP(a).set_data(x, y, t)
+        model.set_hyperparameters(
+            lengthscales=torch.full((e, spec_inputs), 1.5, dtype=torch.float64),
+            signal_variances=torch.full((e,), 0.1, dtype=torch.float64),
+            noise_variances=torch.full((e,), 1e-3, dtype=torch.float64),
+            correlation=corr,
+        )
+        terms = prepare(model.predictive_terms(0))
+        m = torch.zeros(1, spec_inputs, dtype=torch.float64)
+        s = 0.1 * torch.eye(spec_inputs, dtype=torch.float64).unsqueeze(0)
+        with torch.no_grad():
+            fwd = _timed(lambda terms=terms, m=m, s=s: moment_match(terms, m, s), args.repeats)
+        pol = RBFPolicy(len(spec.policy_inputs), 1, spec.u_max, 10, generator=g)
+
+        def fwd_bwd(pol=pol, terms=terms):
+            pol.zero_grad()
+            r, _, _ = rollout(pol, terms, spec, h)
+            r.sum().backward()
+
+        fb = _timed(fwd_bwd, max(1, args.repeats // 2))
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        print(
+            f"  n={n:5d}: moment matching forward {fwd * 1e3:7.2f} ms/step; "
+            f"rollout forward+backward {fb / h * 1e3:7.2f} ms/step ({h} steps); peak RSS so far {peak:.0f} MB"
+        )
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="cmd", required=True)
@@ -45,6 +106,12 @@ def main(argv=None) -> None:
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--threads", type=int, default=2)
     p.set_defaults(func=bench_fit)
+    p = sub.add_parser("moments", help="time moment matching and rollouts")
+    p.add_argument("--n", type=int, nargs="+", default=[100, 400, 1600])
+    p.add_argument("--horizon", type=int, default=40)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--threads", type=int, default=2)
+    p.set_defaults(func=bench_moments)
     args = parser.parse_args(argv)
     args.func(args)
 

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["PredictiveTerms", "moment_match", "pair_indices", "MomentMatchingError"]
+__all__ = ["PredictiveTerms", "moment_match", "prepare", "pair_indices", "MomentMatchingError"]
 
 
 class MomentMatchingError(FloatingPointError):
@@ -73,11 +73,17 @@ def pair_indices(e: int, device=None) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.tensor(a, device=device), torch.tensor(b, device=device)
 
 
+# keep Q for the backward pass when it holds at most this many elements (else recompute it)
+STORE_Q_ELEMENTS = 2_000_000
+
+
 class _PairContraction(torch.autograd.Function):
     """``beta_a^T Q beta_b`` and ``sum(K^{-1} ∘ Q)`` with ``Q = exp(u_j + v_k + 2 A_j·B_k)``.
 
-    Shapes: ``u, v [B, P, n]``, ``A, Bm [B, P, n, D]``, ``wa, wb [B?, P, n]``, ``k_inv [E, n, n]``
+    Shapes: ``u, v [B, P, n]``, ``A, Bm [B, P, n, D]``, ``wa, wb [P, n]``, ``k_inv [E, n, n]``
     (the first ``E`` pairs are the diagonal ones) or ``None``. Returns ``[B, P]`` and ``[B, E]``.
+    The backward pass needs ``Q`` only in matrix products, and ``Q ∘ K^{-1}`` for the ``E``
+    diagonal pairs; ``Q`` is kept if small, else recomputed.
     """
 
     @staticmethod
@@ -94,45 +100,89 @@ class _PairContraction(torch.autograd.Function):
         if k_inv is None:
             tr = u.new_zeros(u.shape[0], 0)
         else:
-            e = k_inv.shape[0]
-            tr = (q[:, :e] * k_inv).sum((-1, -2))
-        ctx.save_for_backward(u, v, a, bm, wa, wb, k_inv)
-        ctx.has_kinv = k_inv is not None
+            tr = (q[:, : k_inv.shape[0]] * k_inv).sum((-1, -2))
+        keep = q if q.numel() <= STORE_Q_ELEMENTS else None
+        ctx.save_for_backward(u, v, a, bm, wa, wb, k_inv, keep, qwb)
         return bqb, tr
 
     @staticmethod
     def backward(ctx, g_bqb, g_tr):
-        u, v, a, bm, wa, wb, k_inv = ctx.saved_tensors
-        q = _PairContraction._q(u, v, a, bm)
-        wa_b = wa.expand(u.shape)
-        wb_b = wb.expand(u.shape)
-        d_wa = d_wb = None
-        if ctx.needs_input_grad[4]:
-            d_wa = g_bqb.unsqueeze(-1) * torch.matmul(q, wb_b.unsqueeze(-1)).squeeze(-1)
-        if ctx.needs_input_grad[5]:
-            d_wb = g_bqb.unsqueeze(-1) * torch.matmul(q.mT, wa_b.unsqueeze(-1)).squeeze(-1)
-        # G = dL/dlogQ = Q ∘ (g1 wa wb^T + g2 K^{-1})
-        outer = wa_b.unsqueeze(-1) * wb_b.unsqueeze(-2) * g_bqb[..., None, None]
-        if ctx.has_kinv:
+        u, v, a, bm, wa, wb, k_inv, q, qwb = ctx.saved_tensors
+        if q is None:
+            q = _PairContraction._q(u, v, a, bm)
+        g1 = g_bqb.unsqueeze(-1)  # [B, P, 1]
+        qtwa = torch.matmul(q.mT, wa.unsqueeze(-1)).squeeze(-1)  # [B, P, n]
+        # G = dL/dlogQ = Q ∘ (g1 wa wb^T + g2 K^{-1}); its row/column sums and products with A, B
+        d_u = g1 * wa * qwb
+        d_v = g1 * wb * qtwa
+        d_a = 2.0 * (g1 * wa).unsqueeze(-1) * torch.matmul(q, wb.unsqueeze(-1) * bm)
+        d_b = 2.0 * (g1 * wb).unsqueeze(-1) * torch.matmul(q.mT, wa.unsqueeze(-1) * a)
+        if k_inv is not None:
             e = k_inv.shape[0]
-            outer[:, :e] += k_inv * g_tr[..., None, None]
-        g = q.mul_(outer)
-        d_u = g.sum(-1)
-        d_v = g.sum(-2)
-        d_a = 2.0 * torch.matmul(g, bm)
-        d_b = 2.0 * torch.matmul(g.mT, a)
-        if d_wa is not None and wa.dim() < u.dim():
-            d_wa = d_wa.sum(0)
-        if d_wb is not None and wb.dim() < u.dim():
-            d_wb = d_wb.sum(0)
+            qk = q[:, :e] * k_inv * g_tr[..., None, None]  # [B, E, n, n]
+            pad = (0, 0, 0, u.shape[1] - e)
+            d_u = d_u + torch.nn.functional.pad(qk.sum(-1), pad)
+            d_v = d_v + torch.nn.functional.pad(qk.sum(-2), pad)
+            pad4 = (0, 0, 0, 0, 0, u.shape[1] - e)
+            d_a = d_a + torch.nn.functional.pad(2.0 * torch.matmul(qk, bm[:, :e]), pad4)
+            d_b = d_b + torch.nn.functional.pad(2.0 * torch.matmul(qk.mT, a[:, :e]), pad4)
+        d_wa = (g1 * qwb).sum(0) if ctx.needs_input_grad[4] else None
+        d_wb = (g1 * qtwa).sum(0) if ctx.needs_input_grad[5] else None
         return d_u, d_v, d_a, d_b, d_wa, d_wb, None
 
 
-def moment_match(terms: PredictiveTerms, mean: torch.Tensor, cov: torch.Tensor, observation_noise: bool = False):
+@dataclass
+class _Prepared:
+    """Quantities of :class:`PredictiveTerms` that do not depend on the input distribution."""
+
+    terms: PredictiveTerms
+    pa: torch.Tensor
+    pb: torch.Tensor
+    weights: torch.Tensor  # [E + P, D]: 1/l_e for the means, sqrt(1/l_a^2 + 1/l_b^2) for the pairs
+    inv_ls: torch.Tensor  # [E, D]
+    il2: torch.Tensor  # [E, D]
+    beta_a: torch.Tensor  # [P, n]
+    beta_b: torch.Tensor
+    sf2_pair: torch.Tensor  # [P]
+    scatter: torch.Tensor  # [P, E * E]
+    prior: torch.Tensor | None  # [E]
+
+
+def prepare(terms: PredictiveTerms) -> _Prepared:
+    """Precompute what :func:`moment_match` needs from ``terms`` (once per rollout)."""
+    if isinstance(terms, _Prepared):
+        return terms
+    e = terms.lengthscales.shape[0]
+    pa, pb = pair_indices(e)
+    inv_ls = 1.0 / terms.lengthscales
+    il2 = inv_ls**2
+    weights = torch.cat([inv_ls, torch.sqrt(il2[pa] + il2[pb])], 0)
+    scatter = torch.zeros(len(pa), e * e, dtype=inv_ls.dtype)
+    scatter[torch.arange(len(pa)), pa * e + pb] = 1.0
+    scatter[torch.arange(len(pa)), pb * e + pa] = 1.0
+    prior = None
+    if terms.k_inv is not None:
+        prior = terms.signal_var * (terms.prior_scale if terms.prior_scale is not None else 1.0)
+    return _Prepared(
+        terms,
+        pa,
+        pb,
+        weights,
+        inv_ls,
+        il2,
+        terms.beta[pa],
+        terms.beta[pb],
+        terms.signal_var[pa] * terms.signal_var[pb],
+        scatter,
+        prior,
+    )
+
+
+def moment_match(terms, mean: torch.Tensor, cov: torch.Tensor, observation_noise: bool = False):
     """Exact predictive moments of the outputs at Gaussian inputs.
 
     Args:
-        terms: the GP's :class:`PredictiveTerms`.
+        terms: the GP's :class:`PredictiveTerms` (or their :func:`prepare` d form).
         mean: ``[B, D]`` input means.
         cov: ``[B, D, D]`` input covariances.
         observation_noise: add ``terms.noise_var`` to the output variances.
@@ -140,57 +190,55 @@ def moment_match(terms: PredictiveTerms, mean: torch.Tensor, cov: torch.Tensor, 
     Returns:
         ``(mu [B, E], sigma [B, E, E], v [B, D, E])`` where ``v = S^{-1} Cov[x, Δ]`` (PILCO's form,
         computed without inverting ``S``); ``Cov[x, Δ] = cov @ v``.
-    """
-    x, beta, ls, sf2 = terms.inputs, terms.beta, terms.lengthscales, terms.signal_var
-    e, d = ls.shape
-    dt = mean.dtype
-    nu = x.unsqueeze(0) - mean.unsqueeze(1)  # [B, n, D]
-    eye = torch.eye(d, dtype=dt)
 
-    # ---- mean and input-output covariance, per output
-    inv_ls = 1.0 / ls  # [E, D]
-    scaled = nu.unsqueeze(1) * inv_ls[None, :, None, :]  # [B, E, n, D]  nu / l
-    bmat = inv_ls[None, :, :, None] * cov.unsqueeze(1) * inv_ls[None, :, None, :] + eye  # [B, E, D, D]
-    bchol, info = torch.linalg.cholesky_ex(bmat)
+    Raises:
+        MomentMatchingError: if ``cov`` is not positive semi-definite or not finite.
+    """
+    prep = prepare(terms)
+    t_ = prep.terms
+    x, beta, sf2 = t_.inputs, t_.beta, t_.signal_var
+    e, d = t_.lengthscales.shape
+    b = mean.shape[0]
+    nu = x.unsqueeze(0) - mean.unsqueeze(1)  # [B, n, D]
+    eye = torch.eye(d, dtype=mean.dtype)
+
+    # one batched Cholesky for all E + P matrices diag(w) S diag(w) + I
+    w = prep.weights  # [E + P, D]
+    mats = w[None, :, :, None] * cov.unsqueeze(1) * w[None, :, None, :] + eye  # [B, E + P, D, D]
+    chol, info = torch.linalg.cholesky_ex(mats)
     if bool((info != 0).any()):
         raise MomentMatchingError("input covariance is not positive semi-definite (or not finite)")
-    t = torch.cholesky_solve(scaled.mT, bchol).mT  # [B, E, n, D] = scaled B^{-1}
+    logdet = 2 * torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1)  # [B, E + P]
+
+    # ---- mean and input-output covariance, per output
+    inv_ls = prep.inv_ls
+    scaled = nu.unsqueeze(1) * inv_ls[None, :, None, :]  # [B, E, n, D]  nu / l
+    t = torch.cholesky_solve(scaled.mT, chol[:, :e]).mT  # [B, E, n, D] = scaled B^{-1}
     expo = torch.exp(-0.5 * (scaled * t).sum(-1))  # [B, E, n]
-    logdet_b = 2 * torch.log(torch.diagonal(bchol, dim1=-2, dim2=-1)).sum(-1)  # [B, E]
-    c = sf2 * torch.exp(-0.5 * logdet_b)  # [B, E]
+    c = sf2 * torch.exp(-0.5 * logdet[:, :e])  # [B, E]
     lb = expo * beta.unsqueeze(0)  # [B, E, n]
     mu = c * lb.sum(-1)  # [B, E]
     tl = t * inv_ls[None, :, None, :]  # (S + Lambda)^{-1} nu   [B, E, n, D]
     v = (c.unsqueeze(-1) * (tl * lb.unsqueeze(-1)).sum(-2)).mT  # [B, D, E]
 
     # ---- output covariance over the distinct pairs
-    pa, pb = pair_indices(e)
-    il2 = inv_ls**2  # [E, D]
-    r = cov.unsqueeze(1) * (il2[pa] + il2[pb])[None, :, None, :] + eye  # [B, P, D, D]  S (La^-1 + Lb^-1) + I
-    # T = R^{-1} S / 2 (symmetric)
-    tmat = 0.5 * torch.linalg.solve(r, cov.unsqueeze(1).expand_as(r))
-    tmat = 0.5 * (tmat + tmat.mT)
-    logdet_r = torch.linalg.slogdet(r)[1]  # [B, P]
-    ii = nu.unsqueeze(1) * il2[None, pa, None, :]  # [B, P, n, D]  nu / la^2
-    ij = nu.unsqueeze(1) * il2[None, pb, None, :]
-    ka = -0.5 * (nu.unsqueeze(1) * ii).sum(-1)  # [B, P, n]
-    kb = -0.5 * (nu.unsqueeze(1) * ij).sum(-1)
-    ii_t = torch.matmul(ii, tmat)  # [B, P, n, D]
-    u = ka + (ii_t * ii).sum(-1)
-    vv = kb + (torch.matmul(ij, tmat) * ij).sum(-1)
-    k_inv = terms.k_inv
-    bqb, tr = _PairContraction.apply(u, vv, ii_t, ij, beta[pa], beta[pb], k_inv)
-    scale = sf2[pa] * sf2[pb] * torch.exp(-0.5 * logdet_r)  # [B, P]
+    # with W = diag(w_p), M = W S W + I:  R^{-1} S / 2 = W^{-1} (I - M^{-1}) W^{-1} / 2,  |R| = |M|
+    pa, pb = prep.pa, prep.pb
+    winv = 1.0 / w[e:]  # [P, D]
+    m_inv = torch.cholesky_inverse(chol[:, e:])  # [B, P, D, D]
+    tmat = 0.5 * winv[None, :, :, None] * (eye - m_inv) * winv[None, :, None, :]
+    ii_e = nu.unsqueeze(1) * prep.il2[None, :, None, :]  # [B, E, n, D]  nu / l_e^2
+    k_e = -0.5 * (nu.unsqueeze(1) * ii_e).sum(-1)  # [B, E, n]
+    ii, ij = ii_e[:, pa], ii_e[:, pb]  # [B, P, n, D]
+    ii_t = torch.matmul(ii, tmat)
+    u = k_e[:, pa] + (ii_t * ii).sum(-1)
+    vv = k_e[:, pb] + (torch.matmul(ij, tmat) * ij).sum(-1)
+    bqb, tr = _PairContraction.apply(u, vv, ii_t, ij, prep.beta_a, prep.beta_b, t_.k_inv)
+    scale = prep.sf2_pair * torch.exp(-0.5 * logdet[:, e:])  # [B, P]
     pair_cov = scale * bqb - mu[:, pa] * mu[:, pb]
-    sigma = mu.new_zeros(mean.shape[0], e, e)
-    sigma = sigma.index_put((torch.arange(mean.shape[0])[:, None], pa[None], pb[None]), pair_cov)
-    upper = pa != pb
-    sigma = sigma.index_put(
-        (torch.arange(mean.shape[0])[:, None], pb[upper][None], pa[upper][None]), pair_cov[:, upper]
-    )
-    if k_inv is not None:
-        prior = sf2 * (terms.prior_scale if terms.prior_scale is not None else 1.0)
-        sigma = sigma + torch.diag_embed(prior - scale[:, :e] * tr)
-    if observation_noise and terms.noise_var is not None:
-        sigma = sigma + torch.diag_embed(terms.noise_var.expand(mean.shape[0], e))
+    if prep.prior is not None:
+        pair_cov = torch.cat([pair_cov[:, :e] + prep.prior - scale[:, :e] * tr, pair_cov[:, e:]], -1)
+    if observation_noise and t_.noise_var is not None:
+        pair_cov = torch.cat([pair_cov[:, :e] + t_.noise_var, pair_cov[:, e:]], -1)
+    sigma = (pair_cov @ prep.scatter).view(b, e, e)
     return mu, sigma, v

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import torch
 
-from fleet_rl.models.moments import PredictiveTerms, moment_match
+from fleet_rl.models.moments import PredictiveTerms, moment_match, prepare
 from fleet_rl.pilco.transforms import squash_moments
 
 __all__ = ["RBFPolicy"]
@@ -89,12 +89,20 @@ class RBFPolicy(torch.nn.Module):
             return self.u_max * torch.sin(z)
         return self.u_max * (9 * torch.sin(z) + torch.sin(3 * z)) / 8
 
-    def moments(self, mean: torch.Tensor, cov: torch.Tensor):
+    def prepared(self):
+        """The policy's moment-matching terms, prepared once (valid until the parameters change)."""
+        return prepare(self._terms())
+
+    def moments(self, mean: torch.Tensor, cov: torch.Tensor, prepared=None):
         """Exact action moments for ``s ~ N(mean [B, D_p], cov [B, D_p, D_p])``.
+
+        Args:
+            prepared: the result of :meth:`prepared` for the current parameters (saves work in a
+                rollout); computed here when omitted.
 
         Returns:
             ``(mean [B, U], cov [B, U, U], v [B, D_p, U])`` with ``Cov[s, u] = cov @ v``.
         """
-        m, s, v = moment_match(self._terms(), mean, cov)
+        m, s, v = moment_match(self.prepared() if prepared is None else prepared, mean, cov)
         mu, su, vu = squash_moments(m, s, self.u_max, self.squash)
         return mu, su, v @ vu

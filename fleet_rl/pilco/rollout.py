@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms, moment_match
+from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms, moment_match, prepare
 from fleet_rl.pilco.reward import DEFAULT_WIDTH, expected_saturating_reward
 from fleet_rl.pilco.transforms import trig_moments
 
@@ -122,11 +122,13 @@ def _augment(spec: TaskSpec, mean, cov) -> _Joint:
     return joint
 
 
-def _check(t: torch.Tensor, what: str, step: int) -> None:
-    if not torch.isfinite(t).all():
-        flat = t.reshape(t.shape[0], -1) if t.dim() > 1 else t.reshape(1, -1)
-        bad = (~torch.isfinite(flat)).nonzero()[0, -1].item()
-        raise RolloutError(f"non-finite {what} at rollout step {step} (entry {bad})")
+def _failure(step: int, mean: torch.Tensor, cov: torch.Tensor, what: str, err: Exception) -> RolloutError:
+    """A :class:`RolloutError` naming where the rollout broke: the first non-finite state, or ``what``."""
+    bad = ~torch.isfinite(mean).all(0) | ~torch.isfinite(cov).all(0).all(0)
+    if bad.any():
+        outs = bad.nonzero().flatten().tolist()
+        return RolloutError(f"non-finite state distribution after rollout step {step - 1}: GP output(s) {outs}")
+    return RolloutError(f"{what} at rollout step {step}: {err}")
 
 
 def rollout(
@@ -160,6 +162,8 @@ def rollout(
     s_idx = list(range(spec.state_dim))
     gp_idx = list(spec.gp_inputs)
     pol_idx = list(spec.policy_inputs)
+    gp = prepare(gp)
+    pol_prep = policy.prepared() if hasattr(policy, "prepared") else None
     means, covs, rewards = [mean], [cov], []
     for t in range(horizon + 1):
         joint = _augment(spec, mean, cov)
@@ -167,16 +171,13 @@ def rollout(
             pm = joint.mean @ spec.tip.T
             pc = spec.tip @ joint.cov @ spec.tip.T
             r = expected_saturating_reward(pm, pc, spec.target, spec.reward_width)
-            _check(r, "expected reward", t)
             rewards.append(r)
         if t == horizon:
             break
         try:
-            um, us, uv = policy.moments(*joint.marginal(pol_idx))
+            um, us, uv = policy.moments(*joint.marginal(pol_idx), pol_prep)
         except MomentMatchingError as err:
-            raise RolloutError(f"policy input at rollout step {t}: {err}") from None
-        _check(um, "action mean", t)
-        _check(us, "action covariance", t)
+            raise _failure(t, mean, cov, "policy input", err) from None
         joint.append(pol_idx, um, us, uv)
         u_idx = list(range(joint.mean.shape[-1] - um.shape[-1], joint.mean.shape[-1]))
         x_idx = gp_idx + u_idx
@@ -184,13 +185,19 @@ def rollout(
         try:
             dm, ds, dv = moment_match(gp, xm, xs)
         except MomentMatchingError as err:
-            raise RolloutError(f"GP input at rollout step {t}: {err}") from None
-        _check(dm, "GP mean of output", t)
-        _check(ds, "GP covariance of output", t)
+            raise _failure(t, mean, cov, "GP input", err) from None
         cross = joint.cov[:, s_idx][:, :, x_idx] @ dv  # Cov[s, Δ]  [B, S, E]
         mean = mean + dm
         cov = cov + ds + cross + cross.mT
         cov = 0.5 * (cov + cov.mT)
         means.append(mean)
         covs.append(cov)
-    return torch.stack(rewards, -1), torch.stack(means, 1), torch.stack(covs, 1)
+    rewards, means, covs = torch.stack(rewards, -1), torch.stack(means, 1), torch.stack(covs, 1)
+    # a NaN propagates forward, so one check at the end finds it; then name the first bad step
+    if not (torch.isfinite(rewards).all() and torch.isfinite(covs).all() and torch.isfinite(means).all()):
+        for k in range(1, horizon + 1):
+            err = _failure(k, means[:, k], covs[:, k], "expected reward", FloatingPointError("not finite"))
+            if "non-finite state" in str(err):
+                raise err
+        raise RolloutError("non-finite expected reward in the rollout")
+    return rewards, means, covs
