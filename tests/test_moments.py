@@ -122,3 +122,25 @@ def test_moment_match_gradcheck_in_mean_and_cov():
         return moment_match(terms, mean, (a @ a.T).unsqueeze(0))
 
     assert torch.autograd.gradcheck(f, (mean, a))
+
+
+def test_sparse_with_all_points_inducing_equals_full_model():
+    m = _dependent_model()
+    mean, cov = torch.tensor([0.1, -0.2, 0.3]), 0.2 * torch.eye(3)
+    full = moment_match(m.predictive_terms(2, sparse=False), mean[None], cov[None])
+    m.num_inducing = 60  # every training point is inducing
+    sparse = moment_match(m.predictive_terms(2, sparse=True), mean[None], cov[None])
+    for a, b in zip(full, sparse, strict=True):
+        torch.testing.assert_close(a, b, atol=1e-8, rtol=0)
+
+
+def test_sparse_is_the_default_above_the_threshold():
+    m = _dependent_model()
+    assert not m.uses_sparse()
+    m.sparse_threshold, m.num_inducing = 40, 30
+    m.set_hyperparameters()  # invalidates the caches
+    assert m.uses_sparse()
+    terms = m.predictive_terms(0)
+    assert terms.inputs.shape == (30, 3) and terms.k_inv.shape == (2, 30, 30)
+    mu, s, v = moment_match(terms, torch.zeros(1, 3), 0.1 * torch.eye(3)[None])
+    assert torch.isfinite(mu).all() and (torch.linalg.eigvalsh(s) > 0).all()

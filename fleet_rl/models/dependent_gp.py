@@ -31,7 +31,7 @@ from gpytorch.kernels import RBFKernel, ScaleKernel
 
 from fleet_rl._checks import as_float64
 from fleet_rl.kernels import SphericalCoregionalizationKernel
-from fleet_rl.models.exact_mll import exact_mll, robust_cholesky
+from fleet_rl.models.exact_mll import exact_mll, robust_cholesky, se_ard
 from fleet_rl.models.moments import PredictiveTerms, moment_match
 
 __all__ = ["DependentGP", "Coupling", "Posterior"]
@@ -84,6 +84,11 @@ class DependentGP(torch.nn.Module):
             ``alpha/sigma`` above ``snr_max`` and lengthscales above ``lengthscale_max`` times
             the input spread are penalised steeply.
         initial_correlation: optional starting ``[A, A]`` correlation for ``dependent``.
+        sparse_threshold, num_inducing: moment matching uses the FITC approximation with
+            ``num_inducing`` inducing inputs when ``n > sparse_threshold`` (``None``: never), as
+            pilco-matlab does for ``n > 300``. The inducing inputs are a random subset (seeded by
+            ``inducing_seed``) of the training inputs with their agent labels; the hyperparameters
+            are those of the exact marginal-likelihood fit.
 
     Shapes:
         ``fit(inputs [n, D], targets [n, E], agents [n])``;
@@ -101,6 +106,9 @@ class DependentGP(torch.nn.Module):
         snr_max: float = 500.0,
         lengthscale_max: float = 100.0,
         initial_correlation: torch.Tensor | None = None,
+        sparse_threshold: int | None = 300,
+        num_inducing: int = 300,
+        inducing_seed: int = 0,
     ):
         super().__init__()
         if not isinstance(num_agents, int) or num_agents < 1:
@@ -118,6 +126,11 @@ class DependentGP(torch.nn.Module):
         self.snr_max = float(snr_max)
         self.lengthscale_max = float(lengthscale_max)
         self._initial_correlation = initial_correlation
+        self.sparse_threshold = sparse_threshold
+        self.num_inducing = int(num_inducing)
+        self.inducing_seed = int(inducing_seed)
+        self._sparse: Posterior | None = None
+        self._inducing: torch.Tensor | None = None
         self._gp: _BatchedExactGP | None = None
         self._posterior: Posterior | None = None
         self._input_std: torch.Tensor | None = None
@@ -308,6 +321,7 @@ class DependentGP(torch.nn.Module):
 
     def _invalidate(self) -> None:
         self._posterior = None
+        self._sparse = None
         if self._gp is not None:
             self._gp.train()  # drops GPyTorch's prediction caches
 
@@ -437,20 +451,79 @@ class DependentGP(torch.nn.Module):
         return mean, var.clamp(min=0.0)
 
     # ------------------------------------------------------------------ moment matching
-    def predictive_terms(self, agent: int) -> PredictiveTerms:
-        """Weights and inverse for moment matching the predictions of ``agent`` (exact model).
+    def uses_sparse(self) -> bool:
+        """Whether :meth:`predictive_terms` uses the FITC approximation by default."""
+        return self.sparse_threshold is not None and self.train_inputs.shape[0] > self.sparse_threshold
 
-        The agent's row ``c = C[agent, t_j]`` weights every training point: ``beta~ = c ∘ beta``,
-        ``K~^{-1} = (c c^T) ∘ K^{-1}``. All tensors are detached (the model is fixed during policy
-        search).
+    def sparse_posterior(self, inducing: torch.Tensor | None = None) -> tuple[torch.Tensor, Posterior]:
+        """FITC factorisation: ``(inducing indices [M], Posterior(chol, beta [E, M], k_inv [E, M, M]))``.
+
+        ``beta = Σ^{-1} K_mn Λ^{-1} y`` and ``k_inv = K_mm^{-1} - Σ^{-1}`` with
+        ``Σ = K_mm + K_mn Λ^{-1} K_nm`` and ``Λ = diag(K_nn - Q_nn) + σ^2 I``; with every training point
+        inducing this is the exact GP.
+
+        Args:
+            inducing: optional ``[M]`` indices of training points to use as inducing inputs.
+        """
+        default = inducing is None
+        if default and self._sparse is not None:
+            return self._inducing, self._sparse
+        n = self.train_inputs.shape[0]
+        if inducing is None:
+            g = torch.Generator().manual_seed(self.inducing_seed)
+            m = min(self.num_inducing, n)
+            inducing = torch.randperm(n, generator=g)[:m].sort().values
+        inducing = torch.as_tensor(inducing).long()
+        with torch.no_grad():
+            x, t = self.train_inputs, self.train_agents
+            corr = self.task_kernel.covar_matrix.detach().expand(self.num_outputs, self.num_agents, self.num_agents)
+            ls, sf2, sn2 = self.lengthscales.detach(), self.signal_variances.detach(), self.noise_variances.detach()
+            z, tz = x[inducing], t[inducing]
+            e_idx = torch.arange(self.num_outputs)[:, None, None]
+            kmm = se_ard(z, z, ls, sf2) * corr[e_idx, tz[None, :, None], tz[None, None, :]]
+            kmn = se_ard(z, x, ls, sf2) * corr[e_idx, tz[None, :, None], t[None, None, :]]
+            lm = self._cholesky(kmm)
+            v = torch.linalg.solve_triangular(lm, kmn, upper=False)  # [E, M, n]
+            knn = sf2[:, None] * corr[torch.arange(self.num_outputs)[:, None], t[None, :], t[None, :]]
+            lam = (knn - (v * v).sum(-2)).clamp(min=0.0) + sn2[:, None]  # [E, n]
+            a = torch.eye(len(inducing), dtype=x.dtype) + (v / lam.unsqueeze(-2)) @ v.mT
+            la = self._cholesky(a)
+            y = self._require_data().train_targets  # [E, n]
+            w = torch.cholesky_solve(((v / lam.unsqueeze(-2)) @ y.unsqueeze(-1)), la)  # A^{-1} V Λ^{-1} y
+            beta = torch.linalg.solve_triangular(lm.mT, w, upper=True).squeeze(-1)  # [E, M]
+            eye = torch.eye(len(inducing), dtype=x.dtype).expand_as(a)
+            mid = eye - torch.cholesky_solve(eye, la)  # I - A^{-1}
+            lm_inv = torch.linalg.solve_triangular(lm, eye, upper=False)
+            k_inv = lm_inv.mT @ mid @ lm_inv
+            post = Posterior(chol=lm, beta=beta, k_inv=0.5 * (k_inv + k_inv.mT))
+        if default:
+            self._inducing, self._sparse = inducing, post
+        return inducing, post
+
+    def predictive_terms(self, agent: int, sparse: bool | None = None) -> PredictiveTerms:
+        """Weights and inverse for moment matching the predictions of ``agent``.
+
+        The agent's row ``c = C[agent, t_j]`` weights every training (or inducing) point:
+        ``beta~ = c ∘ beta``, ``K~^{-1} = (c c^T) ∘ K^{-1}``. All tensors are detached (the model is
+        fixed during policy search).
+
+        Args:
+            agent: the agent whose process predicts.
+            sparse: use FITC (:meth:`sparse_posterior`); default :meth:`uses_sparse`.
         """
         agent = self._agent_index(agent)
-        post = self.posterior()
+        sparse = self.uses_sparse() if sparse is None else sparse
+        if sparse:
+            idx, post = self.sparse_posterior()
+        else:
+            idx, post = None, self.posterior()
         with torch.no_grad():
             corr = self.task_kernel.covar_matrix.detach().expand(self.num_outputs, self.num_agents, self.num_agents)
-            c = corr[:, agent, :][:, self.train_agents]  # [E, n]
+            agents = self.train_agents if idx is None else self.train_agents[idx]
+            inputs = self.train_inputs.detach() if idx is None else self.train_inputs.detach()[idx]
+            c = corr[:, agent, :][:, agents]  # [E, n]
             return PredictiveTerms(
-                inputs=self.train_inputs.detach(),
+                inputs=inputs,
                 beta=c * post.beta,
                 lengthscales=self.lengthscales.detach(),
                 signal_var=self.signal_variances.detach(),
