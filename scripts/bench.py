@@ -47,6 +47,63 @@ def _timed(fn, repeats):
     return best
 
 
+def _torchrl_step(n: int, repeats: int):
+    """Time TorchRL's GPWorldModel.uncertain_forward and ours on the same data and hyperparameters.
+
+    Returns ``(ours_s, torchrl_s, max_mean_diff, max_cov_diff)``, or ``None`` if torchrl is missing.
+    """
+    try:
+        from tensordict import TensorDict
+        from torchrl.modules.models import GPWorldModel
+    except ImportError:
+        return None
+    from fleet_rl.models.moments import moment_match, prepare
+
+    e, f = 4, 1
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(n, e + f, generator=g, dtype=torch.float64)
+    y = 0.3 * torch.sin(x[:, :e]) + 0.01 * torch.randn(n, e, generator=g, dtype=torch.float64)
+    ls = 1 + torch.rand(e, e + f, generator=g, dtype=torch.float64)
+    sf2 = 0.1 + torch.rand(e, generator=g, dtype=torch.float64)
+    sn2 = torch.full((e,), 1e-3, dtype=torch.float64)
+    model = DependentGP(1, coupling="pooled").set_data(x, y, torch.zeros(n, dtype=torch.long))
+    model.set_hyperparameters(lengthscales=ls, signal_variances=sf2, noise_variances=sn2)
+    post = model.posterior()
+    peer = GPWorldModel(e, f)
+    peer.X_tilde_train, peer.ell, peer.alpha_sq, peer.sigma_sq_eps = x, ls, sf2.unsqueeze(-1), sn2
+    peer._cached_inv_K_noisy, peer._cached_beta = post.k_inv, post.beta
+    a = 0.2 * torch.randn(e + f, e + f, generator=g, dtype=torch.float64)
+    st = a @ a.T + 0.05 * torch.eye(e + f, dtype=torch.float64)
+    mt = 0.1 * torch.randn(e + f, generator=g, dtype=torch.float64)
+    sx = st[:e, :e]
+    td = TensorDict(
+        {
+            ("action", "mean"): mt[e:],
+            ("action", "var"): st[e:, e:],
+            ("action", "cross_covariance"): torch.linalg.solve(sx, st[:e, e:]),
+            ("observation", "mean"): mt[:e],
+            ("observation", "var"): sx,
+        },
+        batch_size=[],
+    )
+    terms = prepare(model.predictive_terms(0, sparse=False))
+    terms.terms.noise_var = sn2  # TorchRL adds the noise variance to the predicted covariance
+
+    def ours():
+        dm, ds, v = moment_match(terms, mt[None], st[None], observation_noise=True)
+        cross = (st[None] @ v)[:, :e]
+        return mt[:e] + dm[0], (sx + ds + cross + cross.mT)[0]
+
+    with torch.no_grad():
+        t_ours = _timed(ours, repeats)
+        t_peer = _timed(lambda: peer.uncertain_forward(td.clone()), max(1, repeats // 2))
+        mu, cov = ours()
+        out = peer.uncertain_forward(td.clone())
+    dmu = (out[("next", "observation", "mean")] - mu).abs().max().item()
+    dcov = (out[("next", "observation", "var")] - 1e-8 * torch.eye(e, dtype=torch.float64) - cov).abs().max().item()
+    return t_ours, t_peer, dmu, dcov
+
+
 def bench_moments(args) -> None:
     import resource
 
@@ -109,6 +166,7 @@ def main(argv=None) -> None:
     p = sub.add_parser("moments", help="time moment matching and rollouts")
     p.add_argument("--n", type=int, nargs="+", default=[100, 400, 1600])
     p.add_argument("--horizon", type=int, default=40)
+    p.add_argument("--torchrl-max-n", type=int, default=800)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--threads", type=int, default=2)
     p.set_defaults(func=bench_moments)

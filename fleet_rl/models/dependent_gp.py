@@ -538,7 +538,7 @@ class DependentGP(torch.nn.Module):
             raise ValueError(f"agent index {agent} out of range for {self.num_agents} agents")
         return a
 
-    def predict_moments(self, mean, cov, agent: int, observation_noise: bool = False):
+    def predict_moments(self, mean, cov, agent: int, observation_noise: bool = False, sparse: bool | None = None):
         """Exact predictive moments of the state difference for a Gaussian input.
 
         Args:
@@ -546,6 +546,7 @@ class DependentGP(torch.nn.Module):
             cov: ``[D, D]`` or ``[B, D, D]`` input covariance.
             agent: the agent whose process predicts.
             observation_noise: add the noise variances (observations instead of the latent).
+            sparse: use the FITC approximation; default :meth:`uses_sparse` (``n > sparse_threshold``).
 
         Returns:
             ``(mean [E], cov [E, E], cross [D, E])`` (with a leading ``B`` for batched input), where
@@ -558,6 +559,6 @@ class DependentGP(torch.nn.Module):
         d = self.train_inputs.shape[1]
         if m.shape[-1] != d or s.shape[-2:] != (d, d) or s.shape[0] != m.shape[0]:
             raise ValueError(f"mean must be [B, {d}] and cov [B, {d}, {d}], got {tuple(m.shape)}, {tuple(s.shape)}")
-        mu, sigma, v = moment_match(self.predictive_terms(agent), m, s, observation_noise)
+        mu, sigma, v = moment_match(self.predictive_terms(agent, sparse), m, s, observation_noise)
         cross = s @ v
         return (mu[0], sigma[0], cross[0]) if single else (mu, sigma, cross)

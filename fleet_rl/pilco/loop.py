@@ -35,6 +35,13 @@ class Episode:
     def ret(self) -> float:
         return float(self.rewards.sum())
 
+    def held(self, steps: int = 10, threshold: float = 0.5) -> bool:
+        """Swung up and held: the reward is >= ``threshold`` at each of the last ``steps`` steps.
+
+        With the width-0.5 saturating reward, 0.5 means the tip is within 0.42 m of the target.
+        """
+        return bool(len(self.rewards) >= steps and (self.rewards[-steps:] >= threshold).all())
+
 
 def run_episode(env, spec: TaskSpec, horizon: int, policy: RBFPolicy | None, rng: np.random.Generator, seed: int):
     """Run ``horizon`` steps with ``policy`` (uniform random actions in ±u_max when ``None``)."""
@@ -105,7 +112,7 @@ def pilco(
     rng = np.random.default_rng(seed)
     gen = torch.Generator().manual_seed(seed)
     data = [run_episode(env, spec, horizon, None, rng, seed)]
-    results = [EpisodeResult(0, data[0].ret, None, 0)]
+    results = [EpisodeResult(0, data[0].ret, None, 0, extra={"held": data[0].held()})]
     policy = make_policy(spec, num_basis, gen)
     for k in range(1, episodes + 1):
         x, y = transitions(data, spec)
@@ -117,6 +124,6 @@ def pilco(
         predicted = optimise_policy(policy, model.predictive_terms(0), spec, horizon, iterations, progress=progress)
         t2 = time.perf_counter()
         data.append(run_episode(env, spec, horizon, policy, rng, seed + k))
-        results.append(EpisodeResult(k, data[-1].ret, predicted, len(x), t1 - t0, t2 - t1))
+        results.append(EpisodeResult(k, data[-1].ret, predicted, len(x), t1 - t0, t2 - t1, {"held": data[-1].held()}))
         log.info("episode %d: return %.2f (predicted %.2f), n=%d", k, data[-1].ret, predicted, len(x))
     return results

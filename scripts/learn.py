@@ -1,0 +1,95 @@
+"""Acceptance run: target-only PILCO on the pendulum or the cart-pole over several seeds.
+
+    python scripts/learn.py pendulum --seeds 0 1 2 3 4 5 6 7 8 9
+    python scripts/learn.py cartpole --seeds 0 1 2 --iterations 150
+
+Writes ``results/learning_<env>.csv`` (one row per seed and episode; rows of finished seeds are kept,
+so an interrupted run resumes with the next seed) and prints the per-episode mean return with a 95%
+confidence interval, the share of seeds that swung up and held the pole within the learned episodes,
+and the wall time per seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+import torch
+from scipy import stats
+
+import fleet_rl  # noqa: F401  (registers the environments)
+from fleet_rl.envs.fleet import ENV_IDS
+from fleet_rl.pilco.loop import pilco
+from fleet_rl.pilco.rollout import TaskSpec
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("env", choices=sorted(ENV_IDS))
+    parser.add_argument("--seeds", type=int, nargs="+", default=list(range(10)))
+    parser.add_argument("--episodes", type=int, default=7)
+    parser.add_argument("--iterations", type=int, default=None, help="L-BFGS cap (default 75 / 150 as PILCO)")
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", type=Path, default=Path("results"))
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    torch.set_num_threads(args.threads)
+    iterations = args.iterations or (75 if args.env == "pendulum" else 150)
+    spec = TaskSpec.pendulum() if args.env == "pendulum" else TaskSpec.cartpole()
+    path = args.out / f"learning_{args.env}.csv"
+    done = pd.read_csv(path) if path.exists() else pd.DataFrame()
+    for seed in args.seeds:
+        if len(done) and seed in set(done["seed"]):
+            continue
+        env = gym.make(ENV_IDS[args.env])
+        t0 = time.perf_counter()
+        rows = pilco(env, spec, episodes=args.episodes, iterations=iterations, seed=seed)
+        wall = time.perf_counter() - t0
+        frame = pd.DataFrame(
+            [
+                dict(
+                    seed=seed,
+                    episode=r.episode,
+                    ret=r.ret,
+                    predicted_return=r.predicted_return,
+                    n_train=r.n_train,
+                    held=r.extra["held"],
+                    fit_seconds=r.fit_seconds,
+                    policy_seconds=r.policy_seconds,
+                    seed_wall=wall,
+                )
+                for r in rows
+            ]
+        )
+        done = pd.concat([done, frame], ignore_index=True)
+        args.out.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        done.to_csv(tmp, index=False)
+        os.replace(tmp, path)
+        print(f"seed {seed}: returns {np.round(frame['ret'].to_numpy(), 1).tolist()}, wall {wall:.0f} s")
+    summarise(done, args.env)
+
+
+def summarise(df: pd.DataFrame, env: str) -> None:
+    """Print the per-episode mean return with 95% CI and the success rate."""
+    print(f"{env}: {df['seed'].nunique()} seeds")
+    for ep, g in df.groupby("episode"):
+        r = g["ret"].to_numpy()
+        half = stats.t.ppf(0.975, len(r) - 1) * r.std(ddof=1) / np.sqrt(len(r)) if len(r) > 1 else float("nan")
+        print(f"  episode {ep}: return {r.mean():6.2f} ± {half:5.2f} (95% CI), held in {g['held'].mean():.0%}")
+    learned = df[df["episode"] > 0].groupby("seed")["held"].any()
+    walls = df.groupby("seed")["seed_wall"].first()
+    print(
+        f"  swung up and held within the learned episodes: {learned.sum()}/{len(learned)} seeds; "
+        f"wall per seed {walls.mean():.0f} s (mean)"
+    )
+
+
+if __name__ == "__main__":
+    main()
