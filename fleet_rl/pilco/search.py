@@ -65,17 +65,17 @@ def optimise_policy(
         opt.zero_grad()
         try:
             value = expected_return(policy, gp, spec, horizon)
+            (-value).backward()
+            if any(p.grad is not None and not torch.isfinite(p.grad).all() for p in params):
+                raise RolloutError("non-finite policy gradient")
         except RolloutError:
             if best["evaluated"] == 0:
                 raise  # the starting point itself is broken: say so instead of optimising
-            # a line-search trial step left the region where the rollout is finite: report a very
-            # poor, finite value (zero gradient) so that the line search contracts the step
+            # a line-search trial step left the region where the rollout (or its gradient) is finite:
+            # report a very poor, finite value with zero gradient so that the line search contracts
             best["rejected"] += 1
+            opt.zero_grad(set_to_none=False)
             return torch.tensor(_REJECTED, dtype=torch.float64)
-        (-value).backward()
-        for p in params:
-            if p.grad is not None and not torch.isfinite(p.grad).all():
-                raise FloatingPointError("non-finite policy gradient")
         best["evaluated"] += 1
         if value.item() > best["value"]:
             best["value"] = value.item()

@@ -1,0 +1,8 @@
+# DependentGP, C = I: each agent on its own data
+_target_: fleet_rl.models.DependentGP
+coupling: independent
+shared_correlation: true
+fit_iterations: 100
+noise_floor: 1.0e-06
+snr_max: 500.0
+lengthscale_max: 100.0

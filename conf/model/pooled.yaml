@@ -1,0 +1,8 @@
+# DependentGP, C = all-ones: one process for all samples
+_target_: fleet_rl.models.DependentGP
+coupling: pooled
+shared_correlation: true
+fit_iterations: 100
+noise_floor: 1.0e-06
+snr_max: 500.0
+lengthscale_max: 100.0

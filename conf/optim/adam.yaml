@@ -1,0 +1,3 @@
+method: adam
+iterations: 300
+lr: 0.01

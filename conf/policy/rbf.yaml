@@ -1,0 +1,4 @@
+# RBF-network policy with sine squashing (the paper: 10 basis functions)
+_target_: fleet_rl.pilco.loop.make_policy
+num_basis: 10
+squash: sin

@@ -1,0 +1,97 @@
+"""Per-episode checkpoints: what a run needs to continue exactly where it stopped.
+
+A checkpoint is one ``torch.save`` file (written atomically) holding the rows written so far, the
+current trial's data, policies' ``state_dict``\\ s, the RNG states (numpy ``Generator`` bit-generator
+state, the torch ``Generator`` and torch's global state) and, for the record, the last models'
+hyperparameters. It is keyed by a hash of the result-relevant config: a run directory holding a
+different configuration's checkpoint is an error, not a silent mix.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from fleet_rl.fleet.results import atomic_write_bytes
+from fleet_rl.pilco.loop import Episode
+
+__all__ = [
+    "CHECKPOINT",
+    "config_hash",
+    "stable_hash",
+    "save_state",
+    "load_state",
+    "episodes_to_state",
+    "episodes_from_state",
+    "rng_state",
+    "set_rng_state",
+]
+
+CHECKPOINT = "checkpoint.pt"
+FORMAT = 1
+_FIELDS = ("states", "actions", "rewards")
+
+# keys that do not change the results (how long to run, how to show progress, where the cache is)
+_NOT_RESULTS = ("stop_after_episode", "progress", "cache_dir")
+
+
+def stable_hash(obj) -> str:
+    """sha256 of the canonical JSON of ``obj``."""
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def config_hash(cfg: DictConfig) -> str:
+    """Hash of everything in ``cfg`` that can change the results."""
+    c = OmegaConf.to_container(cfg, resolve=False, enum_to_str=True)
+    for k in _NOT_RESULTS:
+        c.pop(k, None)
+    c = OmegaConf.to_container(OmegaConf.create(c), resolve=True)
+    return stable_hash({"format": FORMAT, "config": c})
+
+
+def save_state(path: Path, state: dict) -> None:
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_state(path: Path, expected_hash: str) -> dict | None:
+    """The checkpoint at ``path`` (``None`` if there is none).
+
+    Raises:
+        ValueError: the checkpoint belongs to another configuration or format.
+    """
+    if not path.exists():
+        return None
+    state = torch.load(path, weights_only=True)
+    if state.get("format") != FORMAT or state.get("config_hash") != expected_hash:
+        raise ValueError(
+            f"{path} holds a run of a different configuration: choose another hydra.run.dir or delete that directory"
+        )
+    return state
+
+
+def episodes_to_state(episodes: list[Episode]) -> list[dict]:
+    return [
+        {k: torch.from_numpy(np.ascontiguousarray(getattr(e, k), dtype=np.float64)) for k in _FIELDS} for e in episodes
+    ]
+
+
+def episodes_from_state(items: list[dict]) -> list[Episode]:
+    return [Episode(**{k: v.numpy().copy() for k, v in d.items()}) for d in items]
+
+
+def rng_state(rng: np.random.Generator, gen: torch.Generator) -> dict:
+    return {"numpy": rng.bit_generator.state, "torch": gen.get_state(), "torch_global": torch.get_rng_state()}
+
+
+def set_rng_state(state: dict, rng: np.random.Generator, gen: torch.Generator) -> None:
+    rng.bit_generator.state = state["numpy"]
+    gen.set_state(state["torch"])
+    torch.set_rng_state(state["torch_global"])

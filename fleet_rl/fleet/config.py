@@ -1,0 +1,169 @@
+"""Structured-config schemas of the experiments, registered in Hydra's ConfigStore.
+
+``conf/config.yaml`` starts its defaults list with ``fleet_rl_schema`` (:class:`Config`), so every
+group file and command-line override is merged into these dataclasses: a misspelt key or a value of
+the wrong type fails while Hydra composes the config, before any compute. :func:`validate` checks
+the values (ranges, agent indices, env parameters) the schema cannot express, also before compute.
+
+An experiment (design.md §6) is a configuration of one loop:
+
+* ``env.agents``: every agent's environment parameters (agent 0 is the target);
+* ``experiment.learners``: the agents that act and learn in this run; the others are fleet agents
+  whose samples come from their own earlier (pre-trained, cached) PILCO runs;
+* ``experiment.data``: which samples a learner's model sees: ``all`` agents', its ``own``, or its own
+  plus the ``most_similar`` agent's (highest learned correlation, chosen at each episode);
+* ``model.coupling``: how the model couples the agents it sees (pooled, dependent, independent);
+* ``experiment.policies``: ``shared`` (one policy, optimised through the first learner's process,
+  that every learner runs) or ``per_agent`` (each optimised through its own agent's process);
+* ``experiment.sweep_agent`` / ``sweep_param`` with ``mass_grid``: repeat the run for each value.
+"""
+
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import II
+
+__all__ = [
+    "Config",
+    "EnvConfig",
+    "ModelConfig",
+    "PolicyConfig",
+    "OptimConfig",
+    "ExperimentConfig",
+    "PretrainConfig",
+    "EnvName",
+    "Coupling",
+    "Method",
+    "Policies",
+    "DataSharing",
+    "EXPERIMENTS",
+    "register_configs",
+]
+
+EXPERIMENTS = (
+    "upper_bound",
+    "naive",
+    "dependent_gp",
+    "correlation_sweep",
+    "target_only",
+    "all_agents",
+    "most_similar",
+)
+
+
+class EnvName(str, Enum):
+    pendulum = "pendulum"
+    cartpole = "cartpole"
+
+
+class Coupling(str, Enum):
+    dependent = "dependent"
+    pooled = "pooled"
+    independent = "independent"
+
+
+class Method(str, Enum):
+    lbfgs = "lbfgs"
+    adam = "adam"
+
+
+class Squash(str, Enum):
+    sin = "sin"
+    gsat = "gsat"
+
+
+class Policies(str, Enum):
+    shared = "shared"
+    per_agent = "per_agent"
+
+
+class DataSharing(str, Enum):
+    all = "all"
+    own = "own"
+    most_similar = "most_similar"
+
+
+@dataclass
+class EnvConfig:
+    """The fleet: ``agents[i]`` are agent ``i``'s keyword arguments, ``common`` everyone's."""
+
+    _target_: str = "fleet_rl.fleet.agents.make_fleet_env"
+    name: EnvName = EnvName.pendulum
+    agents: list[dict[str, Any]] = field(default_factory=lambda: [{}])
+    common: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class ModelConfig:
+    """Keyword arguments of :class:`fleet_rl.models.DependentGP` (``num_agents`` is set per fit)."""
+
+    _target_: str = "fleet_rl.models.DependentGP"
+    coupling: Coupling = Coupling.dependent
+    shared_correlation: bool = True
+    noise_floor: float = 1e-6
+    max_jitter_tries: int = 6
+    fit_iterations: int = 100
+    snr_max: float = 500.0
+    lengthscale_max: float = 100.0
+
+
+@dataclass
+class PolicyConfig:
+    """Keyword arguments of :func:`fleet_rl.pilco.loop.make_policy` (``spec``, ``generator`` per run)."""
+
+    _target_: str = "fleet_rl.pilco.loop.make_policy"
+    num_basis: int = 10
+    squash: Squash = Squash.sin
+
+
+@dataclass
+class OptimConfig:
+    """Policy search (:func:`fleet_rl.pilco.search.optimise_policy`)."""
+
+    method: Method = Method.lbfgs
+    iterations: int = 75
+    lr: float = 0.01
+
+
+@dataclass
+class ExperimentConfig:
+    name: str = "none"
+    learners: list[int] = field(default_factory=lambda: [0])
+    policies: Policies = Policies.shared
+    data: DataSharing = DataSharing.all
+    sweep_agent: int | None = None
+    sweep_param: str = "mass"
+
+
+@dataclass
+class PretrainConfig:
+    """Budget of the fleet agents' own target-only PILCO runs (cart-pole); cached per seed."""
+
+    episodes: int = II("episodes")
+    horizon: int = II("horizon")
+    iterations: int = II("optim.iterations")
+
+
+@dataclass
+class Config:
+    env: EnvConfig = field(default_factory=EnvConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    experiment: ExperimentConfig = field(default_factory=ExperimentConfig)
+    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
+    seed: int = 0
+    episodes: int = 7  # learned episodes after the random one
+    horizon: int = 40  # steps per episode and planning horizon
+    mass_grid: list[float] | None = None  # values of experiment.sweep_param for agent experiment.sweep_agent
+    cache_dir: str = "${hydra:runtime.cwd}/outputs/cache"
+    stop_after_episode: int | None = None  # stop (as if killed) once this episode is checkpointed
+    progress: bool | None = None  # progress bars (default: only when stderr is a terminal)
+    threads: int = 0  # torch intra-op threads (0: torch's default)
+
+
+def register_configs() -> None:
+    """Store the schema as ``fleet_rl_schema`` (first entry of ``conf/config.yaml``'s defaults)."""
+    ConfigStore.instance().store(name="fleet_rl_schema", node=Config)

@@ -1,0 +1,141 @@
+"""The paper's figures from the collected CSVs, and a summary table.
+
+* ``figure1_pendulum.png``: agent 0's mean return per episode with a 95% confidence interval over
+  trials (seeds) for ``upper_bound``, ``naive`` and ``dependent_gp``;
+* ``figure2_correlations.png``: the learned ``C[0, 1]`` (at the last episode) against agent 1's pole
+  mass, mean ± standard deviation over trials;
+* ``figure3_cartpole.png``: as Figure 1 for ``target_only``, ``all_agents`` and ``most_similar``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
+from scipy import stats
+
+__all__ = ["LABELS", "returns_table", "ci95", "plot_returns", "plot_correlations", "summary", "make_figures"]
+
+LABELS = {
+    "upper_bound": "Upper Bound",
+    "naive": "Naive Approach",
+    "dependent_gp": "Dependent GPs",
+    "target_only": "Target Only",
+    "all_agents": "All Agents",
+    "most_similar": "Dependent GPs (most similar)",
+}
+FIGURES = {
+    "pendulum": ("figure1_pendulum.png", ["upper_bound", "naive", "dependent_gp"], "Pendulum swing-up (agent 0)"),
+    "cartpole": ("figure3_cartpole.png", ["target_only", "all_agents", "most_similar"], "Cart-pole (target agent)"),
+}
+
+
+def ci95(values) -> float:
+    """Half width of the 95% confidence interval of the mean (Student t; 0 for fewer than 2 values)."""
+    v = np.asarray(values, dtype=float)
+    n = len(v)
+    if n < 2:
+        return 0.0
+    return float(stats.t.ppf(0.975, n - 1) * v.std(ddof=1) / math.sqrt(n))
+
+
+def returns_table(df: pd.DataFrame, agent: int = 0) -> pd.DataFrame:
+    """Per experiment and episode: ``n`` trials, ``mean`` return and ``ci95`` half width of ``agent``."""
+    d = df[df["agent"] == agent]
+    g = d.groupby(["experiment", "episode"])["return"]
+    return pd.DataFrame({"n": g.size(), "mean": g.mean(), "ci95": g.agg(ci95)}).reset_index()
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    FigureCanvasAgg(fig)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    return path
+
+
+def plot_returns(df: pd.DataFrame, experiments: list[str], path: Path, title: str) -> Path:
+    table = returns_table(df)
+    fig = Figure(figsize=(6.0, 4.0))
+    ax = fig.add_subplot()
+    for name in experiments:
+        t = table[table["experiment"] == name].sort_values("episode")
+        if t.empty:
+            continue
+        ax.plot(t["episode"], t["mean"], marker="o", label=f"{LABELS.get(name, name)} (n={t['n'].min()})")
+        ax.fill_between(t["episode"], t["mean"] - t["ci95"], t["mean"] + t["ci95"], alpha=0.2)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("episode (0 = random)")
+    ax.set_ylabel("return (sum of rewards)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return _save(fig, path)
+
+
+def _final_correlations(corr: pd.DataFrame) -> pd.DataFrame:
+    last = corr[corr["episode"] == corr.groupby(["seed", "mass_b"])["episode"].transform("max")]
+    g = last.groupby("mass_b")["correlation"]
+    return pd.DataFrame({"n": g.size(), "mean": g.mean(), "std": g.std(ddof=1).fillna(0.0)}).reset_index()
+
+
+def plot_correlations(corr: pd.DataFrame, path: Path) -> Path:
+    t = _final_correlations(corr)
+    fig = Figure(figsize=(6.0, 4.0))
+    ax = fig.add_subplot()
+    ax.errorbar(t["mass_b"], t["mean"], yerr=t["std"], marker="o", capsize=4)
+    ax.set_xlabel("pole mass of agent 1 (kg); agent 0: 1.0 kg")
+    ax.set_ylabel("learned correlation C[0, 1]")
+    ax.set_title(f"Learned correlations (last episode, n={t['n'].min()} trials)")
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def summary(results: str | Path) -> str:
+    """A text summary of the collected results (returns per experiment, correlations, most-similar choices)."""
+    results = Path(results)
+    lines = []
+    for env, (_, experiments, title) in FIGURES.items():
+        path = results / f"{env}.csv"
+        if not path.exists():
+            continue
+        df = pd.read_csv(path, dtype={"shared_with": str})
+        t = returns_table(df)
+        lines.append(f"{title}: mean return ± 95% CI over trials")
+        wide = t.assign(cell=[f"{m:.2f}±{c:.2f}" for m, c in zip(t["mean"], t["ci95"], strict=True)])
+        wide = wide.pivot(index="experiment", columns="episode", values="cell")
+        wide = wide.reindex(
+            [e for e in experiments if e in wide.index] + [e for e in wide.index if e not in experiments]
+        )
+        wide.insert(0, "trials", t.groupby("experiment")["n"].min())
+        lines.append(wide.to_string())
+        if env == "cartpole" and (df["experiment"] == "most_similar").any():
+            ms = df[(df["experiment"] == "most_similar") & (df["agent"] == 0) & (df["episode"] > 0)]
+            rate = float((ms["shared_with"] == "1").mean()) if len(ms) else float("nan")
+            lines.append(f"most_similar chose agent 1 in {rate:.0%} of {len(ms)} learned episodes (paper: 79%)")
+        lines.append("")
+    path = results / "correlations.csv"
+    if path.exists():
+        t = _final_correlations(pd.read_csv(path))
+        lines.append("Learned C[0, 1] at the last episode, by agent 1's pole mass (mean, std over trials)")
+        lines.append(t.to_string(index=False))
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def make_figures(results: str | Path) -> list[Path]:
+    """Draw the figures whose CSVs exist in ``results``; return their paths."""
+    results = Path(results)
+    out = []
+    for env, (name, experiments, title) in FIGURES.items():
+        path = results / f"{env}.csv"
+        if path.exists():
+            out.append(plot_returns(pd.read_csv(path, dtype={"shared_with": str}), experiments, results / name, title))
+    if (results / "correlations.csv").exists():
+        corr = pd.read_csv(results / "correlations.csv")
+        out.append(plot_correlations(corr, results / "figure2_correlations.png"))
+    if not out:
+        raise ValueError(f"no collected results in {results}: run scripts/collect.py first")
+    return out

@@ -1,0 +1,106 @@
+"""The cart-pole fleet's pre-training: each fleet agent first learns by target-only PILCO.
+
+Its samples (the random episode and its learned episodes) are what it shares with the target.
+They are computed once per seed and cached on disk, keyed by a hash of everything that determines
+them (the agent's parameters, the budget, the model, policy and policy-search settings, the seed),
+so that ``all_agents`` and ``most_similar`` runs (and reruns) reuse them. Cache files are written
+atomically; two runs computing the same entry at once write identical files.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from fleet_rl.fleet.agents import FleetEnv
+from fleet_rl.fleet.checkpoint import episodes_from_state, episodes_to_state, save_state, stable_hash
+from fleet_rl.fleet.config import DataSharing, Policies
+from fleet_rl.fleet.trial import Seeding, Trial, TrialSetup
+from fleet_rl.pilco.loop import Episode
+
+__all__ = ["PRETRAIN_VERSION", "pretrain_key", "pretrain_agent", "fleet_samples"]
+
+log = logging.getLogger(__name__)
+
+PRETRAIN_VERSION = 1  # bump when the pre-training procedure changes, to invalidate old cache entries
+
+
+def _container(node) -> dict:
+    return OmegaConf.to_container(node, resolve=True, enum_to_str=True)
+
+
+def _model_cfg(cfg: DictConfig) -> DictConfig:
+    model = OmegaConf.to_container(cfg.model, resolve=True, enum_to_str=True)
+    model["coupling"] = "pooled"  # one agent: target-only PILCO
+    return OmegaConf.create(model)
+
+
+def _optim_cfg(cfg: DictConfig) -> DictConfig:
+    optim = OmegaConf.to_container(cfg.optim, resolve=True, enum_to_str=True)
+    optim["iterations"] = int(cfg.pretrain.iterations)
+    return OmegaConf.create(optim)
+
+
+def pretrain_key(cfg: DictConfig, fleet: FleetEnv, agent: int) -> str:
+    """Hash of everything that determines fleet agent ``agent``'s pre-training samples."""
+    return stable_hash(
+        {
+            "version": PRETRAIN_VERSION,
+            "env": fleet.name,
+            "agent": agent,
+            "params": fleet.params[agent],
+            "seed": int(cfg.seed),
+            "pretrain": _container(cfg.pretrain),
+            "model": _container(_model_cfg(cfg)),
+            "policy": _container(cfg.policy),
+            "optim": _container(_optim_cfg(cfg)),
+            "threads": int(cfg.threads),
+        }
+    )
+
+
+def pretrain_agent(cfg: DictConfig, fleet: FleetEnv, agent: int) -> tuple[list[Episode], list[dict]]:
+    """Target-only PILCO of ``agent`` in its own environment: its episodes and result rows."""
+    setup = TrialSetup(
+        fleet=fleet,
+        learners=[agent],
+        policies=Policies.shared,
+        data=DataSharing.own,
+        model=_model_cfg(cfg),
+        policy=cfg.policy,
+        optim=_optim_cfg(cfg),
+        horizon=int(cfg.pretrain.horizon),
+        seeding=Seeding(int(cfg.seed), 1 + agent),
+        labels={"experiment": "pretrain", "env": fleet.name, "seed": int(cfg.seed)},
+        progress=cfg.progress,
+    )
+    trial = Trial(setup)
+    rows = []
+    for _ in range(int(cfg.pretrain.episodes) + 1):
+        rows += trial.step()[0]
+        r = rows[-1]
+        log.info("pre-training fleet agent %d, episode %d: return %.2f", agent, r["episode"], r["return"])
+    return trial.samples()[agent], rows
+
+
+def fleet_samples(cfg: DictConfig, fleet: FleetEnv, agents: list[int], cache_dir: Path) -> dict[int, list[Episode]]:
+    """The pre-trained samples of fleet ``agents``, from the cache or computed (and cached) now."""
+    out = {}
+    for a in agents:
+        key = pretrain_key(cfg, fleet, a)
+        path = Path(cache_dir) / f"pretrain-{fleet.name}-agent{a}-seed{int(cfg.seed)}-{key[:16]}.pt"
+        if path.exists():
+            entry = torch.load(path, weights_only=True)
+            if entry.get("key") != key:
+                raise ValueError(f"pre-training cache entry {path} does not match its key: delete it")
+            out[a] = episodes_from_state(entry["episodes"])
+            log.info("fleet agent %d: pre-trained samples from the cache (%s)", a, path)
+            continue
+        log.info("fleet agent %d: pre-training (target-only PILCO, %d episodes)", a, cfg.pretrain.episodes)
+        episodes, rows = pretrain_agent(cfg, fleet, a)
+        save_state(path, {"key": key, "params": fleet.params[a], "episodes": episodes_to_state(episodes), "rows": rows})
+        out[a] = episodes
+    return out

@@ -1,0 +1,107 @@
+"""Result files of a run: ``episodes.csv``, ``correlations.csv``, the learned C matrices; atomic writes.
+
+Every file is written to a temporary file in the same directory and moved into place with
+``os.replace``, so a reader (or a killed run) never sees a half-written file.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+from pathlib import Path
+
+__all__ = [
+    "EPISODE_COLUMNS",
+    "SWEEP_COLUMNS",
+    "CORRELATION_COLUMNS",
+    "EPISODES_CSV",
+    "CORRELATIONS_CSV",
+    "MATRICES_JSON",
+    "STATUS_JSON",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "write_csv",
+    "write_json",
+    "write_results",
+]
+
+EPISODE_COLUMNS = [
+    "experiment",
+    "env",
+    "seed",
+    "agent",
+    "episode",
+    "return",
+    "predicted_return",
+    "n_train",
+    "shared_with",
+    "correlation",
+    "fit_seconds",
+    "policy_seconds",
+]
+SWEEP_COLUMNS = ["mass_b"]  # appended to EPISODE_COLUMNS by a sweep (correlation_sweep)
+CORRELATION_COLUMNS = ["seed", "episode", "agent_a", "agent_b", "mass_b", "correlation"]
+
+EPISODES_CSV = "episodes.csv"
+CORRELATIONS_CSV = "correlations.csv"
+MATRICES_JSON = "correlation_matrices.json"
+STATUS_JSON = "status.json"
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def _cell(value) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def write_csv(path: str | os.PathLike, rows: list[dict], columns: list[str]) -> None:
+    """Write ``rows`` (dicts; missing keys and ``None`` as empty cells) with the header ``columns``."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(columns)
+    for row in rows:
+        writer.writerow([_cell(row.get(c)) for c in columns])
+    atomic_write_text(path, buf.getvalue())
+
+
+def write_json(path: str | os.PathLike, obj) -> None:
+    atomic_write_text(path, json.dumps(obj, indent=1, sort_keys=True) + "\n")
+
+
+def write_results(out_dir: Path, state: dict, sweep: bool) -> None:
+    """(Re)write a run's result files from its checkpoint ``state``; they always match the checkpoint."""
+    columns = EPISODE_COLUMNS + (SWEEP_COLUMNS if sweep else [])
+    write_csv(out_dir / EPISODES_CSV, state["rows"], columns)
+    if sweep:
+        write_csv(out_dir / CORRELATIONS_CSV, state["correlation_rows"], CORRELATION_COLUMNS)
+    write_json(out_dir / MATRICES_JSON, state["matrices"])
+    write_json(
+        out_dir / STATUS_JSON,
+        {"finished": bool(state["finished"]), "rows": len(state["rows"]), "config_hash": state["config_hash"]},
+    )

@@ -1,0 +1,251 @@
+"""The experiment runner: validate everything, then run the trials with a checkpoint per episode.
+
+:func:`build_plan` turns a composed config into the trials to run, building every environment
+(so that a negative mass or an unknown parameter fails) and checking every value before any
+compute. :func:`run_experiment` then
+
+* loads the run directory's checkpoint (a finished run is skipped; an unfinished one continues
+  from its last finished episode, with the same data, policies and RNG states, so that its
+  ``episodes.csv`` equals an uninterrupted run's);
+* obtains the fleet agents' samples (cart-pole: cached pre-training, :mod:`fleet_rl.fleet.pretrain`);
+* runs each trial (one, or one per value of a sweep) episode by episode, checkpointing and
+  rewriting the result files atomically after each.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import logging
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+from tqdm.auto import tqdm
+
+from fleet_rl.fleet.agents import FleetEnv
+from fleet_rl.fleet.checkpoint import CHECKPOINT, FORMAT, config_hash, load_state, save_state
+from fleet_rl.fleet.config import EXPERIMENTS, Config, DataSharing, Policies
+from fleet_rl.fleet.pretrain import fleet_samples
+from fleet_rl.fleet.results import EPISODES_CSV, write_results
+from fleet_rl.fleet.trial import Seeding, Trial, TrialSetup
+
+__all__ = ["ExperimentPlan", "build_plan", "run_experiment"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class ExperimentPlan:
+    """A validated experiment: its trials' fleets (one per sweep value) and who needs pre-training."""
+
+    cfg: DictConfig
+    name: str
+    base: FleetEnv  # the fleet as configured (fleet agents' pre-training uses it)
+    fleets: list[FleetEnv]  # one per trial
+    sweep_values: list[float | None]
+    fleet_agents: list[int]  # agents whose samples come from pre-training
+    learners: list[int]
+    cache_dir: Path | None
+
+    @property
+    def sweep(self) -> bool:
+        return self.sweep_values != [None]
+
+    def close(self) -> None:
+        for f in {id(f): f for f in [self.base, *self.fleets]}.values():
+            f.close()
+
+
+def _need_int(value, name: str, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return value
+
+
+def _make_fleet(cfg: DictConfig, agents: list[dict], steps: int) -> FleetEnv:
+    return instantiate(cfg.env, _partial_=True, _convert_="all")(agents=agents, max_episode_steps=steps)
+
+
+def _check_keys(cfg: DictConfig, schema=Config, prefix: str = "") -> None:
+    """Keys added with ``+key=...`` that the schema does not know are errors too (misspelt keys)."""
+    fields = {f.name: f for f in dataclasses.fields(schema)}
+    for key in cfg.keys():
+        if key not in fields:
+            raise ValueError(f"unknown config key '{prefix}{key}' (not in {schema.__name__})")
+        sub = fields[key].default_factory if fields[key].default_factory is not dataclasses.MISSING else None
+        if dataclasses.is_dataclass(sub):
+            _check_keys(cfg[key], sub, f"{prefix}{key}.")
+
+
+def build_plan(cfg: DictConfig) -> ExperimentPlan:
+    """Check ``cfg`` and build its environments; raise a one-line ``ValueError`` naming any problem."""
+    _check_keys(cfg)
+    exp = cfg.experiment
+    if exp.name == "none":
+        raise ValueError(f"no experiment chosen: add +experiment=NAME, NAME one of {', '.join(EXPERIMENTS)}")
+    _need_int(cfg.seed, "seed", 0)
+    _need_int(cfg.episodes, "episodes", 0)
+    _need_int(cfg.horizon, "horizon", 1)
+    _need_int(cfg.optim.iterations, "optim.iterations", 0)
+    _need_int(cfg.policy.num_basis, "policy.num_basis", 1)
+    _need_int(cfg.model.fit_iterations, "model.fit_iterations", 0)
+    _need_int(cfg.threads, "threads", 0)
+    if cfg.stop_after_episode is not None:
+        _need_int(cfg.stop_after_episode, "stop_after_episode", 0)
+    if not cfg.optim.lr > 0:
+        raise ValueError(f"optim.lr must be > 0, got {cfg.optim.lr}")
+
+    agents = [dict(a) for a in OmegaConf.to_container(cfg.env.agents, resolve=True)]
+    n = len(agents)
+    learners = list(exp.learners)
+    if not learners or len(set(learners)) != len(learners) or not all(0 <= a < n for a in learners):
+        raise ValueError(f"experiment.learners must be distinct agent indices in [0, {n}), got {learners}")
+    if exp.data == DataSharing.most_similar and n < 2:
+        raise ValueError("experiment.data=most_similar needs at least two agents in env.agents")
+    fleet_agents = [] if exp.data == DataSharing.own else [a for a in range(n) if a not in learners]
+    if fleet_agents:
+        _need_int(cfg.pretrain.episodes, "pretrain.episodes", 0)
+        _need_int(cfg.pretrain.horizon, "pretrain.horizon", 1)
+        _need_int(cfg.pretrain.iterations, "pretrain.iterations", 0)
+    steps = max(cfg.horizon, cfg.pretrain.horizon if fleet_agents else 1)
+
+    values: list[float | None] = [None]
+    if exp.sweep_agent is not None:
+        if not 0 <= exp.sweep_agent < n or exp.sweep_agent not in learners:
+            raise ValueError(f"experiment.sweep_agent must be one of the learners {learners}, got {exp.sweep_agent}")
+        if not cfg.mass_grid:
+            raise ValueError("mass_grid must list at least one value for a sweep (experiment.sweep_agent is set)")
+        values = list(cfg.mass_grid)
+
+    # a model of every size the run fits: the constructor checks its settings (no compute)
+    model_cfg = cfg.model
+    instantiate(model_cfg, _partial_=True)(num_agents=n)
+
+    base = _make_fleet(cfg, agents, steps)
+    fleets = []
+    for v in values:
+        trial_agents = copy.deepcopy(agents)
+        if v is not None:
+            trial_agents[exp.sweep_agent][exp.sweep_param] = v
+        try:
+            fleets.append(_make_fleet(cfg, trial_agents, steps) if v is not None else base)
+        except ValueError as err:
+            raise ValueError(f"mass_grid value {v}: {err}") from None
+    cache_dir = Path(cfg.cache_dir) if fleet_agents else None
+    return ExperimentPlan(cfg, exp.name, base, fleets, values, fleet_agents, learners, cache_dir)
+
+
+def _new_state(h: str) -> dict:
+    return {
+        "format": FORMAT,
+        "config_hash": h,
+        "finished": False,
+        "trial": 0,
+        "trial_state": None,
+        "rows": [],
+        "correlation_rows": [],
+        "matrices": [],
+    }
+
+
+def _setup(plan: ExperimentPlan, t: int, fixed) -> TrialSetup:
+    cfg = plan.cfg
+    labels = {"experiment": plan.name, "env": plan.base.name, "seed": int(cfg.seed)}
+    if plan.sweep:
+        labels["mass_b"] = float(plan.sweep_values[t])
+    return TrialSetup(
+        fleet=plan.fleets[t],
+        learners=plan.learners,
+        policies=Policies(cfg.experiment.policies),
+        data=DataSharing(cfg.experiment.data),
+        model=cfg.model,
+        policy=cfg.policy,
+        optim=cfg.optim,
+        horizon=int(cfg.horizon),
+        seeding=Seeding(int(cfg.seed), 0),
+        fixed_data=fixed,
+        labels=labels,
+        progress=cfg.progress,
+    )
+
+
+def _summary(rows: list[dict]) -> str:
+    parts = []
+    for r in rows:
+        pred = "" if r["predicted_return"] is None else f" (predicted {r['predicted_return']:.2f})"
+        share = "" if r["shared_with"] is None else f" shared with {r['shared_with']}"
+        parts.append(f"agent {r['agent']} return {r['return']:.2f}{pred}{share}")
+    r0 = rows[0]
+    return f"{', '.join(parts)}; n={r0['n_train']}, fit {r0['fit_seconds']:.1f} s, policy {r0['policy_seconds']:.1f} s"
+
+
+def run_experiment(cfg: DictConfig, out_dir: str | Path) -> Path:
+    """Run (or continue, or skip if finished) the experiment ``cfg`` in ``out_dir``; return ``episodes.csv``."""
+    out_dir = Path(out_dir)
+    plan = build_plan(cfg)  # everything is checked before any compute
+    h = config_hash(cfg)
+    ckpt = out_dir / CHECKPOINT
+    state = load_state(ckpt, h) or _new_state(h)
+    csv_path = out_dir / EPISODES_CSV
+    if state["finished"]:
+        write_results(out_dir, state, plan.sweep)
+        log.info("%s seed=%d: already finished; results in %s", plan.name, cfg.seed, csv_path)
+        plan.close()
+        return csv_path
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    if state["rows"]:
+        log.info("%s seed=%d: resuming after %d finished rows (%s)", plan.name, cfg.seed, len(state["rows"]), ckpt)
+
+    fixed = {}
+    if plan.fleet_agents:
+        fixed = fleet_samples(plan.cfg, plan.base, plan.fleet_agents, plan.cache_dir)
+
+    per_trial = cfg.episodes + 1
+    done = state["trial"] * per_trial + (state["trial_state"]["next_episode"] if state["trial_state"] else 0)
+    show = sys.stderr.isatty() if cfg.progress is None else bool(cfg.progress)
+    bar = tqdm(total=len(plan.fleets) * per_trial, initial=done, desc=plan.name, unit="episode", disable=not show)
+    try:
+        for t in range(state["trial"], len(plan.fleets)):
+            trial = Trial(_setup(plan, t, fixed))
+            if state["trial_state"] is not None:
+                trial.restore(state["trial_state"])
+            while trial.next_episode <= cfg.episodes:
+                k = trial.next_episode
+                rows, matrices = trial.step()
+                state["rows"] += rows
+                state["matrices"] += matrices
+                if plan.sweep and k > 0:
+                    a, b = plan.learners[0], cfg.experiment.sweep_agent
+                    r = next(r for r in rows if r["agent"] == a)
+                    state["correlation_rows"].append(
+                        {
+                            "seed": int(cfg.seed),
+                            "episode": k,
+                            "agent_a": a,
+                            "agent_b": b,
+                            "mass_b": float(plan.sweep_values[t]),
+                            "correlation": r["correlation"],
+                        }
+                    )
+                state["trial_state"] = trial.snapshot()
+                if trial.next_episode > cfg.episodes:
+                    state["trial"], state["trial_state"] = t + 1, None
+                    state["finished"] = t + 1 == len(plan.fleets)
+                save_state(ckpt, state)
+                write_results(out_dir, state, plan.sweep)
+                bar.update(1)
+                sweep = f" mass_b={plan.sweep_values[t]}" if plan.sweep else ""
+                log.info("%s seed=%d%s episode %d/%d: %s", plan.name, cfg.seed, sweep, k, cfg.episodes, _summary(rows))
+                if cfg.stop_after_episode is not None and k == cfg.stop_after_episode and not state["finished"]:
+                    log.info("stopping after episode %d as asked (stop_after_episode); rerun to continue", k)
+                    return csv_path
+    finally:
+        bar.close()
+        plan.close()
+    log.info("%s seed=%d finished: %s", plan.name, cfg.seed, csv_path)
+    return csv_path

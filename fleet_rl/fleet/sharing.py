@@ -1,0 +1,38 @@
+"""Sharing strategies: which agents' samples a learner's model sees (design.md §6).
+
+* ``own``: the learner's samples only (target-only PILCO);
+* ``all``: every agent's samples (one pooled process, or a dependent GP over all agents);
+* ``most_similar``: fit a dependent GP over all agents, take the agent with the highest learned
+  correlation with the learner, and learn from the learner's samples plus that agent's.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from fleet_rl.fleet.config import DataSharing
+
+__all__ = ["candidate_agents", "correlation_matrix", "most_similar"]
+
+
+def candidate_agents(mode: DataSharing, owner: int, available: list[int]) -> tuple[int, ...]:
+    """The agents whose samples the model of ``owner`` is fitted on (``most_similar``: all, to choose from)."""
+    if mode == DataSharing.own:
+        return (owner,)
+    return tuple(sorted(available))
+
+
+def correlation_matrix(model) -> np.ndarray:
+    """The model's ``[A, A]`` correlation (the mean over outputs when it has one per output)."""
+    c = model.correlation.detach()
+    if c.dim() == 3:
+        c = c.mean(0)
+    return c.to(torch.float64).numpy().copy()
+
+
+def most_similar(corr: np.ndarray, agents: tuple[int, ...], owner: int) -> tuple[int, float]:
+    """The agent of ``agents`` (model order) other than ``owner`` with the highest ``C[owner, j]`` (ties: lowest id)."""
+    i = agents.index(owner)
+    best = max((a for a in agents if a != owner), key=lambda a: (corr[i, agents.index(a)], -a))
+    return best, float(corr[i, agents.index(best)])

@@ -1,0 +1,253 @@
+"""One fleet learning run (a *trial*): PILCO generalised to several agents sharing samples.
+
+Episode 0 is random for every learner. Then, at each episode ``k >= 1``:
+
+1. for every policy: choose the samples its model sees (:mod:`fleet_rl.fleet.sharing`), fit the
+   :class:`~fleet_rl.models.DependentGP` (one fit per distinct choice) and optimise the policy
+   through the process of the agent it belongs to (``model.predictive_terms(agent)``);
+2. every learner runs its policy once in its own environment and adds the samples to its data.
+
+The seven experiments of design.md §6 are configurations of this loop (see
+:mod:`fleet_rl.fleet.config`); a fleet agent's pre-training is a one-learner ``own`` trial.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig
+
+from fleet_rl.fleet.agents import FleetEnv
+from fleet_rl.fleet.checkpoint import episodes_from_state, episodes_to_state, rng_state, set_rng_state
+from fleet_rl.fleet.config import Coupling, DataSharing, Policies
+from fleet_rl.fleet.sharing import candidate_agents, correlation_matrix, most_similar
+from fleet_rl.pilco.loop import Episode, run_episode, transitions
+from fleet_rl.pilco.search import optimise_policy
+
+__all__ = ["Seeding", "TrialSetup", "Trial"]
+
+
+# ---------------------------------------------------------------------------- seeding (the one place)
+@dataclass(frozen=True)
+class Seeding:
+    """All randomness of a trial comes from ``(seed, stream)``.
+
+    ``stream`` 0 is the experiment's own trial (every value of a sweep uses it, so that sweep values
+    see the same start states); ``1 + j`` is fleet agent ``j``'s pre-training.
+    """
+
+    seed: int
+    stream: int = 0
+
+    def generators(self) -> tuple[np.random.Generator, torch.Generator]:
+        """Seed torch's global RNG; return the numpy RNG of random actions and the torch RNG of policy init."""
+        torch.manual_seed(self.seed)
+        rng = np.random.default_rng([self.seed, self.stream])
+        gen = torch.Generator().manual_seed(self.seed * 1_000 + self.stream)
+        return rng, gen
+
+    def reset_seed(self, episode: int, agent: int) -> int:
+        """``env.reset(seed=...)`` of ``agent`` at ``episode`` (distinct for every combination)."""
+        return int(np.random.SeedSequence([self.seed, self.stream, episode, agent]).generate_state(1)[0])
+
+
+# ---------------------------------------------------------------------------- the loop
+@dataclass
+class TrialSetup:
+    """What a trial needs (built, and so validated, before any compute).
+
+    Attributes:
+        fleet: every agent's environment and task spec.
+        learners: agents that act and learn; the others only contribute ``fixed_data``.
+        policies: one ``shared`` policy (optimised through ``learners[0]``'s process) or one ``per_agent``.
+        data: which samples each policy's model sees.
+        model, policy: the ``model`` and ``policy`` config groups (``_target_`` nodes).
+        optim: ``method``, ``iterations``, ``lr`` of the policy search.
+        horizon: steps per episode and planning horizon.
+        seeding: the trial's randomness.
+        fixed_data: the non-learners' samples (fleet agents' own earlier runs), by agent.
+        labels: columns every row carries (``experiment``, ``env``, ``seed``, ...).
+        progress: policy-search progress bars (``None``: only on a terminal).
+    """
+
+    fleet: FleetEnv
+    learners: list[int]
+    policies: Policies
+    data: DataSharing
+    model: DictConfig
+    policy: DictConfig
+    optim: DictConfig
+    horizon: int
+    seeding: Seeding
+    fixed_data: dict[int, list[Episode]] = field(default_factory=dict)
+    labels: dict = field(default_factory=dict)
+    progress: bool | None = None
+
+
+@dataclass
+class _Plan:
+    agents: tuple[int, ...]  # the model's agents, in model order
+    model: object
+    corr: np.ndarray
+    predicted: float
+    fit_seconds: float
+    policy_seconds: float
+    chosen: int | None = None  # most_similar: the agent shared with
+    chosen_corr: float | None = None
+
+
+class Trial:
+    """A fleet learning run; :meth:`step` runs the next episode and returns its rows."""
+
+    def __init__(self, setup: TrialSetup):
+        self.setup = setup
+        self.rng, self.gen = setup.seeding.generators()
+        self.data: dict[int, list[Episode]] = {a: [] for a in setup.learners}
+        self.next_episode = 0
+        # the agent through whose process each policy is optimised
+        self.owners = list(setup.learners) if setup.policies == Policies.per_agent else [setup.learners[0]]
+        make_policy = instantiate(setup.policy, _partial_=True)
+        self.policies = [make_policy(spec=setup.fleet.specs[a], generator=self.gen) for a in self.owners]
+        self.model_record: dict = {}
+
+    # ------------------------------------------------------------------ state
+    def snapshot(self) -> dict:
+        return {
+            "next_episode": self.next_episode,
+            "data": {a: episodes_to_state(eps) for a, eps in self.data.items()},
+            "policies": [{k: v.detach().clone() for k, v in p.state_dict().items()} for p in self.policies],
+            "rng": rng_state(self.rng, self.gen),
+            "models": self.model_record,
+        }
+
+    def restore(self, state: dict) -> None:
+        self.next_episode = int(state["next_episode"])
+        self.data = {int(a): episodes_from_state(eps) for a, eps in state["data"].items()}
+        for p, sd in zip(self.policies, state["policies"], strict=True):
+            p.load_state_dict(sd)
+        set_rng_state(state["rng"], self.rng, self.gen)
+        self.model_record = state.get("models", {})
+
+    # ------------------------------------------------------------------ pieces
+    def _samples(self, agent: int) -> list[Episode]:
+        return self.data[agent] if agent in self.data else self.setup.fixed_data.get(agent, [])
+
+    def _available(self) -> list[int]:
+        return sorted(a for a in set(self.data) | set(self.setup.fixed_data) if self._samples(a))
+
+    def _fit(self, agents: tuple[int, ...], coupling: Coupling, cache: dict, matrices: list, role: str):
+        """The model over ``agents``' samples (fitted once per episode and choice); records its C."""
+        key = (agents, coupling)
+        if key not in cache:
+            xs, ys, ts = [], [], []
+            for idx, a in enumerate(agents):
+                x, y = transitions(self._samples(a), self.setup.fleet.specs[a])
+                xs.append(x)
+                ys.append(y)
+                ts.append(torch.full((len(x),), idx, dtype=torch.long))
+            t0 = time.perf_counter()
+            model = instantiate(self.setup.model, _partial_=True)(num_agents=len(agents), coupling=coupling.value)
+            model.fit(torch.cat(xs), torch.cat(ys), torch.cat(ts))
+            seconds = time.perf_counter() - t0
+            corr = correlation_matrix(model)
+            cache[key] = (model, corr, seconds)
+            self.model_record["|".join(map(str, agents)) + f":{coupling.value}"] = {
+                "lengthscales": model.lengthscales.detach().clone(),
+                "signal_variances": model.signal_variances.detach().clone(),
+                "noise_variances": model.noise_variances.detach().clone(),
+                "correlation": torch.from_numpy(corr),
+            }
+            matrices.append(
+                {
+                    **{k: v for k, v in self.setup.labels.items() if k not in ("experiment", "env")},
+                    "episode": self.next_episode,
+                    "agents": list(agents),
+                    "coupling": coupling.value,
+                    "role": role,
+                    "correlation": corr.tolist(),
+                }
+            )
+        return cache[key]
+
+    def _plan(self, owner: int, policy, cache: dict, matrices: list) -> _Plan:
+        s = self.setup
+        coupling = Coupling(s.model.coupling)
+        agents = candidate_agents(s.data, owner, self._available())
+        fit_seconds, chosen, chosen_corr = 0.0, None, None
+        if s.data == DataSharing.most_similar:
+            # a dependent GP over everyone finds the most correlated agent; then share with it only
+            _, corr_all, dt = self._fit(agents, Coupling.dependent, cache, matrices, "select")
+            fit_seconds += dt
+            chosen, chosen_corr = most_similar(corr_all, agents, owner)
+            agents = (owner, chosen)
+        model, corr, dt = self._fit(agents, coupling, cache, matrices, "plan")
+        fit_seconds += dt
+        t0 = time.perf_counter()
+        predicted = optimise_policy(
+            policy,
+            model.predictive_terms(agents.index(owner)),
+            s.fleet.specs[owner],
+            s.horizon,
+            s.optim.iterations,
+            method=str(getattr(s.optim.method, "value", s.optim.method)),
+            lr=s.optim.lr,
+            progress=s.progress,
+        )
+        policy_seconds = time.perf_counter() - t0
+        return _Plan(agents, model, corr, predicted, fit_seconds, policy_seconds, chosen, chosen_corr)
+
+    def _policy_index(self, agent: int) -> int:
+        return self.owners.index(agent) if len(self.owners) > 1 else 0
+
+    def _row(self, agent: int, k: int, ep: Episode, plan: _Plan | None) -> dict:
+        row = {**self.setup.labels, "agent": agent, "episode": k, "return": ep.ret}
+        row.update(predicted_return=None, n_train=0, shared_with=None, correlation=None)
+        row.update(fit_seconds=0.0, policy_seconds=0.0)
+        if plan is None:
+            return row
+        others = [a for a in plan.agents if a != agent]
+        if plan.chosen is not None:
+            shared, corr = str(plan.chosen), plan.chosen_corr
+        else:
+            shared = "|".join(map(str, others)) or None
+            corr = None
+            if len(others) == 1 and agent in plan.agents:
+                corr = float(plan.corr[plan.agents.index(agent), plan.agents.index(others[0])])
+        row.update(
+            predicted_return=float(plan.predicted),
+            n_train=int(plan.model.train_inputs.shape[0]),
+            shared_with=shared,
+            correlation=corr,
+            fit_seconds=plan.fit_seconds,
+            policy_seconds=plan.policy_seconds,
+        )
+        return row
+
+    # ------------------------------------------------------------------ one episode
+    def step(self) -> tuple[list[dict], list[dict]]:
+        """Run episode ``next_episode`` for every learner; return its ``(rows, correlation matrices)``."""
+        s, k = self.setup, self.next_episode
+        plans: list[_Plan | None] = [None] * len(self.policies)
+        matrices: list[dict] = []
+        if k > 0:
+            cache: dict = {}
+            self.model_record = {}  # this episode's models
+            plans = [self._plan(o, p, cache, matrices) for o, p in zip(self.owners, self.policies, strict=True)]
+        rows = []
+        for a in s.learners:
+            i = self._policy_index(a)
+            policy = None if k == 0 else self.policies[i]
+            env, spec = s.fleet.envs[a], s.fleet.specs[a]
+            ep = run_episode(env, spec, s.horizon, policy, self.rng, s.seeding.reset_seed(k, a))
+            self.data[a].append(ep)
+            rows.append(self._row(a, k, ep, plans[i]))
+        self.next_episode = k + 1
+        return rows, matrices
+
+    def samples(self) -> dict[int, list[Episode]]:
+        """The learners' episodes so far."""
+        return {a: list(eps) for a, eps in self.data.items()}

@@ -1,0 +1,29 @@
+"""Merge runs into results/pendulum.csv, results/cartpole.csv, results/correlations.csv.
+
+python scripts/collect.py [ROOT ...] [--out results]      (ROOT default: outputs)
+"""
+
+import argparse
+import logging
+import sys
+
+from fleet_rl.fleet.collect import collect
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("roots", nargs="*", default=["outputs"], help="directories holding run directories")
+    parser.add_argument("--out", default="results", help="output directory (default: results)")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    try:
+        written = collect(args.roots, args.out)
+    except ValueError as err:
+        print(f"collect: error: {err}", file=sys.stderr)
+        sys.exit(2)
+    for path in written.values():
+        print(path)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,27 @@
+"""Draw results/figure1_pendulum.png, figure2_correlations.png, figure3_cartpole.png and print a summary.
+
+python scripts/plot.py [--results results]
+"""
+
+import argparse
+import sys
+
+from fleet_rl.fleet.plots import make_figures, summary
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--results", default="results", help="directory of the collected CSVs (default: results)")
+    args = parser.parse_args()
+    try:
+        paths = make_figures(args.results)
+    except ValueError as err:
+        print(f"plot: error: {err}", file=sys.stderr)
+        sys.exit(2)
+    print(summary(args.results))
+    for path in paths:
+        print(path)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,194 @@
+"""End-to-end tests of the experiment command line (tiny budgets, real subprocesses).
+
+All commands run once, two at a time, in a module fixture; the tests then check their outputs.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from fleet_rl.fleet.results import CORRELATION_COLUMNS, EPISODE_COLUMNS
+
+ROOT = Path(__file__).resolve().parents[1]
+RUN = [sys.executable, str(ROOT / "scripts" / "run.py")]
+TINY = ["episodes=1", "horizon=5", "optim.iterations=2", "model.fit_iterations=5", "threads=1"]
+PRETRAIN = ["pretrain.episodes=1", "pretrain.iterations=1"]
+SWEEP = ["mass_grid=[1.0,2.0]"]
+TIMINGS = ["fit_seconds", "policy_seconds"]  # wall-clock: the only columns that differ between runs
+
+
+def _chains(tmp: Path) -> dict[str, list[tuple[str, list[str]]]]:
+    """Named command chains; the commands of a chain run in order (same run dir or shared cache)."""
+    cache = f"cache_dir={tmp / 'cache'}"
+
+    def run(name, *args, dir_name=None):
+        return (name, [*RUN, *args, f"hydra.run.dir={tmp / (dir_name or name)}"])
+
+    console = shutil.which("fleet-rl")
+    upper = [console, "+experiment=upper_bound", *TINY, f"hydra.run.dir={tmp / 'upper_bound'}"] if console else None
+    dep = ["+experiment=dependent_gp", *TINY, "episodes=2"]
+    sweep = ["+experiment=correlation_sweep", *TINY, *SWEEP]
+    similar = ["+experiment=most_similar", *TINY, *PRETRAIN, cache]
+    return {
+        "dependent_gp": [run("dependent_gp", *dep), run("finished", *dep, dir_name="dependent_gp")],
+        "again": [run("again", *dep)],
+        "sweep": [run("sweep", *sweep)],
+        "sweep_killed": [
+            run("sweep_killed", *sweep, "stop_after_episode=0"),
+            run("sweep_resumed", *sweep, dir_name="sweep_killed"),
+        ],
+        "cartpole": [
+            run("all_agents", "+experiment=all_agents", *TINY, *PRETRAIN, cache),
+            run("most_similar", *similar),
+            run("similar_killed", *similar, "stop_after_episode=0"),
+            run("similar_resumed", *similar, dir_name="similar_killed"),
+        ],
+        "others": [
+            ("upper_bound", upper) if upper else run("upper_bound", "+experiment=upper_bound", *TINY),
+            run("naive", "+experiment=naive", *TINY),
+            run("target_only", "+experiment=target_only", *TINY),
+        ],
+        "bad": [
+            run("bad_experiment", "+experiment=no_such_experiment"),
+            run("bad_mass", "+experiment=naive", "env.agents.1.mass=-1.5"),
+            run("bad_grid", "+experiment=correlation_sweep", "mass_grid=[1.0,-2.0]"),
+            run("bad_horizon", "+experiment=naive", "horizon=0"),
+            run("bad_key", "+experiment=naive", "horizn=5"),
+            run("bad_type", "+experiment=naive", "episodes=seven"),
+        ],
+    }
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("fleet_cli")
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    env.pop("HYDRA_FULL_ERROR", None)
+    results: dict[str, subprocess.CompletedProcess] = {}
+
+    def chain(cmds):
+        for name, cmd in cmds:
+            t0 = time.perf_counter()
+            results[name] = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True, timeout=300)
+            print(f"{name}: {time.perf_counter() - t0:.1f} s")
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        list(pool.map(chain, _chains(tmp).values()))
+    return tmp, results
+
+
+def _ok(runs, name) -> Path:
+    tmp, results = runs
+    r = results[name]
+    assert r.returncode == 0, f"{name} failed:\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
+    return tmp / name
+
+
+def _episodes(path: Path) -> pd.DataFrame:
+    return pd.read_csv(path / "episodes.csv", dtype={"shared_with": str})
+
+
+@pytest.mark.parametrize(
+    "name, agents",
+    [
+        ("upper_bound", [0, 1]),
+        ("naive", [0, 1]),
+        ("dependent_gp", [0, 1]),
+        ("sweep", [0, 1]),
+        ("target_only", [0]),
+        ("all_agents", [0]),
+        ("most_similar", [0]),
+    ],
+)
+def test_every_experiment_runs_and_writes_its_columns(runs, name, agents):
+    out = _ok(runs, name)
+    df = _episodes(out)
+    assert list(df.columns[: len(EPISODE_COLUMNS)]) == EPISODE_COLUMNS
+    assert sorted(df["agent"].unique()) == agents
+    episodes = 2 if name == "dependent_gp" else 1
+    assert sorted(df["episode"].unique()) == list(range(episodes + 1))
+    assert df.loc[df["episode"] == 0, "predicted_return"].isna().all()  # the random episode
+    learned = df[df["episode"] > 0]
+    assert learned["predicted_return"].notna().all() and (learned["n_train"] > 0).all()
+    assert (out / "checkpoint.pt").exists() and (out / "correlation_matrices.json").exists()
+    assert "episodes.csv" in runs[1][name].stdout  # says where the CSV is
+
+
+def test_experiment_semantics(runs):
+    dep = _episodes(_ok(runs, "dependent_gp"))
+    learned = dep[dep["episode"] > 0]
+    assert learned["correlation"].between(-1, 1).all() and learned["shared_with"].notna().all()
+    naive = _episodes(_ok(runs, "naive"))
+    assert (naive.loc[naive["episode"] > 0, "correlation"] == 1.0).all()  # pooled: C = 1
+    target = _episodes(_ok(runs, "target_only"))
+    assert target["shared_with"].isna().all() and target["correlation"].isna().all()
+    assert (target.loc[target["episode"] == 1, "n_train"] == 5).all()  # own samples only
+    every = _episodes(_ok(runs, "all_agents"))
+    assert (every.loc[every["episode"] == 1, "shared_with"] == "1|2|3|4").all()
+    similar = _episodes(_ok(runs, "most_similar")).query("episode > 0")
+    assert similar["shared_with"].isin(["1", "2", "3", "4"]).all() and similar["correlation"].notna().all()
+
+
+def test_pretraining_is_cached_and_reused(runs):
+    tmp, results = runs
+    _ok(runs, "all_agents")
+    assert len(list((tmp / "cache").glob("pretrain-cartpole-agent*.pt"))) == 4
+    assert "from the cache" in results["most_similar"].stdout
+    assert "pre-training" not in results["most_similar"].stdout.replace("pre-trained", "")
+
+
+def test_correlation_sweep_writes_correlations(runs):
+    out = _ok(runs, "sweep")
+    corr = pd.read_csv(out / "correlations.csv")
+    assert list(corr.columns) == CORRELATION_COLUMNS
+    assert sorted(corr["mass_b"]) == [1.0, 2.0] and corr["correlation"].between(-1, 1).all()
+    assert sorted(_episodes(out)["mass_b"].unique()) == [1.0, 2.0]
+
+
+def test_same_seed_gives_identical_episodes(runs):
+    a, b = _episodes(_ok(runs, "dependent_gp")), _episodes(_ok(runs, "again"))
+    pd.testing.assert_frame_equal(a.drop(columns=TIMINGS), b.drop(columns=TIMINGS))
+
+
+@pytest.mark.parametrize("killed, reference", [("sweep_killed", "sweep"), ("similar_killed", "most_similar")])
+def test_killed_run_resumes_to_the_uninterrupted_rows(runs, killed, reference):
+    _ok(runs, killed)
+    _ok(runs, killed.replace("killed", "resumed"))
+    assert "stopping after episode 0" in runs[1][killed].stdout
+    assert "resuming" in runs[1][killed.replace("killed", "resumed")].stdout
+    a, b = _episodes(runs[0] / killed), _episodes(_ok(runs, reference))
+    pd.testing.assert_frame_equal(a.drop(columns=TIMINGS), b.drop(columns=TIMINGS))
+
+
+def test_finished_run_is_skipped(runs):
+    _ok(runs, "finished")
+    assert "already finished" in runs[1]["finished"].stdout
+
+
+@pytest.mark.parametrize(
+    "name, message",
+    [
+        ("bad_experiment", "experiment/no_such_experiment"),
+        ("bad_mass", "mass must be a positive"),
+        ("bad_grid", "mass_grid value -2.0"),
+        ("bad_horizon", "horizon must be an integer >= 1, got 0"),
+        ("bad_key", "'horizn'"),
+        ("bad_type", "'seven'"),
+    ],
+)
+def test_bad_input_exits_with_one_line(runs, name, message):
+    tmp, results = runs
+    r = results[name]
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], r.stderr
+    assert not (tmp / name / "episodes.csv").exists() and not (tmp / name / "checkpoint.pt").exists()

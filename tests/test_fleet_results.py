@@ -1,0 +1,138 @@
+"""Configs, sharing, result files, collect and plot (fast: no learning)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from hydra import compose, initialize_config_dir
+
+from fleet_rl.fleet.cli import CONFIG_DIR, one_line
+from fleet_rl.fleet.collect import collect
+from fleet_rl.fleet.config import EXPERIMENTS
+from fleet_rl.fleet.results import CORRELATION_COLUMNS, EPISODE_COLUMNS, SWEEP_COLUMNS, write_csv, write_json
+from fleet_rl.fleet.sharing import most_similar
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _compose(*overrides):
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        return compose("config", overrides=list(overrides))
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_every_experiment_composes(name):
+    cfg = _compose(f"+experiment={name}")
+    assert cfg.experiment.name == name
+    assert (cfg.seed, cfg.episodes, cfg.horizon) == (0, 7, 40)
+    assert cfg.optim.iterations > 0
+
+
+def test_experiment_settings():
+    upper, naive, dep = (_compose(f"+experiment={n}") for n in ("upper_bound", "naive", "dependent_gp"))
+    assert [a["mass"] for a in upper.env.agents] == [1.0, 1.0]
+    assert [a["mass"] for a in naive.env.agents] == [1.0, 1.5]
+    assert (upper.model.coupling, naive.model.coupling, dep.model.coupling) == ("pooled", "pooled", "dependent")
+    assert (naive.experiment.policies, dep.experiment.policies) == ("shared", "per_agent")
+    sweep = _compose("+experiment=correlation_sweep")
+    assert list(sweep.mass_grid) == [0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0, 2.5]
+    for name, coupling, data in [
+        ("target_only", "independent", "own"),
+        ("all_agents", "pooled", "all"),
+        ("most_similar", "dependent", "most_similar"),
+    ]:
+        cfg = _compose(f"+experiment={name}")
+        assert cfg.env.name == "cartpole" and len(cfg.env.agents) == 5 and list(cfg.experiment.learners) == [0]
+        assert (cfg.model.coupling, cfg.experiment.data) == (coupling, data)
+
+
+def test_most_similar_picks_the_highest_correlation():
+    c = np.array(
+        [[1.0, 0.9, 0.95, 0.2], [0.9, 1.0, 0.5, 0.1], [0.95, 0.5, 1.0, 0.3], [0.2, 0.1, 0.3, 1.0]],
+    )
+    assert most_similar(c, (0, 1, 2, 3), 0) == (2, 0.95)
+    assert most_similar(c, (0, 1, 2, 3), 3) == (2, 0.3)
+
+
+def test_one_line_joins_causes():
+    try:
+        try:
+            raise RuntimeError("inner\n  detail")
+        except RuntimeError as e:
+            raise ValueError("outer\nmore") from e
+    except ValueError as err:
+        assert one_line(err) == "outer more: inner detail"
+
+
+def _fixture_sweep(root: Path, seeds=(0, 1, 2), episodes=3):
+    """Run directories as a sweep writes them (synthetic numbers)."""
+    rng = np.random.default_rng(0)
+    runs = {
+        "pendulum": ["upper_bound", "naive", "dependent_gp"],
+        "cartpole": ["target_only", "all_agents", "most_similar"],
+    }
+    for env, names in runs.items():
+        for name in names:
+            for s in seeds:
+                rows = []
+                for k in range(episodes + 1):
+                    for a in [0, 1] if env == "pendulum" else [0]:
+                        shared = None if k == 0 or name == "target_only" else ("1" if (k + s) % 3 else "3")
+                        rows.append(
+                            {"experiment": name, "env": env, "seed": s, "agent": a, "episode": k}
+                            | {"return": float(k * 3 + rng.normal()), "predicted_return": None if k == 0 else 1.0}
+                            | {"n_train": 40 * k, "shared_with": shared, "correlation": None if k == 0 else 0.9}
+                            | {"fit_seconds": 0.1, "policy_seconds": 0.2}
+                        )
+                run = root / name / f"seed={s}"
+                write_csv(run / "episodes.csv", rows, EPISODE_COLUMNS)
+                write_json(run / "status.json", {"finished": True})
+    for s in seeds:
+        rows, corr = [], []
+        for m in (0.5, 1.0, 2.0):
+            for k in range(1, episodes + 1):
+                corr.append({"seed": s, "episode": k, "agent_a": 0, "agent_b": 1, "mass_b": m, "correlation": 0.9})
+                rows.append({"experiment": "correlation_sweep", "env": "pendulum", "seed": s, "agent": 0, "episode": k})
+                rows[-1] |= {"return": 1.0, "mass_b": m}
+        run = root / "correlation_sweep" / f"seed={s}"
+        write_csv(run / "episodes.csv", rows, EPISODE_COLUMNS + SWEEP_COLUMNS)
+        write_csv(run / "correlations.csv", corr, CORRELATION_COLUMNS)
+
+
+def test_collect_and_plot_scripts_write_the_files(tmp_path):
+    _fixture_sweep(tmp_path / "multirun")
+    out = tmp_path / "results"
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "collect.py"), str(tmp_path / "multirun"), "--out", str(out)],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0, r.stderr
+    pend, cart = pd.read_csv(out / "pendulum.csv"), pd.read_csv(out / "cartpole.csv")
+    assert list(pend.columns) == EPISODE_COLUMNS and list(cart.columns) == EPISODE_COLUMNS
+    assert set(pend["experiment"]) == {"upper_bound", "naive", "dependent_gp"} and len(pend) == 3 * 3 * 4 * 2
+    assert set(cart["experiment"]) == {"target_only", "all_agents", "most_similar"} and len(cart) == 3 * 3 * 4
+    corr = pd.read_csv(out / "correlations.csv")
+    assert list(corr.columns) == CORRELATION_COLUMNS and len(corr) == 3 * 3 * 3
+
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "plot.py"), "--results", str(out)], capture_output=True, text=True
+    )
+    assert r.returncode == 0, r.stderr
+    for name in ("figure1_pendulum.png", "figure2_correlations.png", "figure3_cartpole.png"):
+        assert (out / name).stat().st_size > 1000
+    # most_similar shares with agent 1 unless (k + s) % 3 == 0: 6 of 9 learned episodes
+    assert "most_similar chose agent 1 in 67% of 9 learned episodes" in r.stdout
+    assert "Upper Bound" not in r.stdout and "upper_bound" in r.stdout
+
+
+def test_collect_refuses_overlapping_runs(tmp_path):
+    _fixture_sweep(tmp_path / "a", seeds=(0,))
+    _fixture_sweep(tmp_path / "b", seeds=(0,))
+    with pytest.raises(ValueError, match="runs overlap"):
+        collect([tmp_path / "a", tmp_path / "b"], tmp_path / "results")
