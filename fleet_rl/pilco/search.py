@@ -34,6 +34,7 @@ def optimise_policy(
     method: str = "lbfgs",
     lr: float = 0.01,
     progress: bool | None = None,
+    lbfgs_lr: float = 0.1,
 ) -> float:
     """Maximise the expected return of ``policy`` in place through the GP ``gp``.
 
@@ -45,6 +46,10 @@ def optimise_policy(
             evaluations) or Adam steps.
         method: ``"lbfgs"`` (strong-Wolfe line search) or ``"adam"``.
         progress: show a progress bar (default: only when stderr is a terminal).
+        lbfgs_lr: L-BFGS's initial step scale. torch's first step has length ``lr`` whatever the
+            gradient's size; far from the target the saturating reward is flat, and a unit first
+            step can land on a plateau of zero gradient (pilco-matlab's ``minimize`` starts with a
+            step proportional to the gradient). The strong-Wolfe search extrapolates from it.
 
     Returns:
         the best expected return found; the policy is left at the best parameters.
@@ -89,17 +94,25 @@ def optimise_policy(
             with torch.no_grad():
                 best["value"] = expected_return(policy, gp, spec, horizon).item()
         elif method == "lbfgs":
-            opt = torch.optim.LBFGS(
-                params,
-                lr=1.0,
-                max_iter=iterations,
-                max_eval=int(iterations * 1.5) + 1,
-                line_search_fn="strong_wolfe",
-                history_size=50,
-                tolerance_grad=1e-300,  # the saturating reward has tiny gradients far from the target
-                tolerance_change=1e-300,
-            )
-            opt.step(closure)
+            # like pilco-matlab's minimize: when a line search fails, restart from the best point
+            # with a fresh (steepest-descent) history; stop after two failures in a row
+            remaining, failures = iterations, 0
+            while remaining > 0 and failures < 2:
+                before = best["value"]
+                opt = torch.optim.LBFGS(
+                    params,
+                    lr=lbfgs_lr,
+                    max_iter=remaining,
+                    max_eval=int(remaining * 1.5) + 1,
+                    line_search_fn="strong_wolfe",
+                    history_size=50,
+                    tolerance_grad=1e-300,  # the saturating reward has tiny gradients far from the target
+                    tolerance_change=1e-300,
+                )
+                opt.step(closure)
+                remaining -= max(1, opt.state[params[0]].get("n_iter", 1))
+                failures = failures + 1 if best["value"] <= before else 0
+                policy.load_state_dict(best["state"])
         elif method == "adam":
             opt = torch.optim.Adam(params, lr=lr)
             for _ in range(iterations):
