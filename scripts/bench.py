@@ -134,23 +134,42 @@ def bench_moments(args) -> None:
             noise_variances=torch.full((e,), 1e-3, dtype=torch.float64),
             correlation=corr,
         )
-        terms = prepare(model.predictive_terms(0))
-        m = torch.zeros(1, spec_inputs, dtype=torch.float64)
-        s = 0.1 * torch.eye(spec_inputs, dtype=torch.float64).unsqueeze(0)
-        with torch.no_grad():
-            fwd = _timed(lambda terms=terms, m=m, s=s: moment_match(terms, m, s), args.repeats)
-        pol = RBFPolicy(len(spec.policy_inputs), 1, spec.u_max, 10, generator=g)
+        modes = [("exact", False)] + ([("sparse", True)] if model.uses_sparse() else [])
+        for label, sparse in modes:
+            terms = prepare(model.predictive_terms(0, sparse=sparse))
+            m = torch.zeros(1, spec_inputs, dtype=torch.float64)
+            s = 0.1 * torch.eye(spec_inputs, dtype=torch.float64).unsqueeze(0)
+            with torch.no_grad():
+                fwd = _timed(lambda terms=terms, m=m, s=s: moment_match(terms, m, s), args.repeats)
+            pol = RBFPolicy(len(spec.policy_inputs), 1, spec.u_max, 10, generator=g)
 
-        def fwd_bwd(pol=pol, terms=terms):
-            pol.zero_grad()
-            r, _, _ = rollout(pol, terms, spec, h)
-            r.sum().backward()
+            def fwd_bwd(pol=pol, terms=terms):
+                pol.zero_grad()
+                r, _, _ = rollout(pol, terms, spec, h)
+                r.sum().backward()
 
-        fb = _timed(fwd_bwd, max(1, args.repeats // 2))
-        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+            fb = _timed(fwd_bwd, max(1, args.repeats // 2))
+            peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+            size = f"M={terms.terms.inputs.shape[0]}" if sparse else "full"
+            print(
+                f"  n={n:5d} {label:6s} ({size}): moment matching forward {fwd * 1e3:7.2f} ms/step; "
+                f"rollout forward+backward {fb / h * 1e3:7.2f} ms/step ({h} steps); peak RSS so far {peak:.0f} MB"
+            )
+    print(
+        "TorchRL GPWorldModel.uncertain_forward vs ours (4 outputs, 5 inputs, C all-ones, same data and hyperparameters):"
+    )
+    for n in args.n:
+        if n > args.torchrl_max_n:
+            print(f"  n={n:5d}: TorchRL skipped (it materialises [B, E, E, n*n, D] tensors; --torchrl-max-n)")
+            continue
+        res = _torchrl_step(n, args.repeats)
+        if res is None:
+            print("  torchrl/tensordict/botorch not installed (pip install -e '.[bench]')")
+            break
+        t_ours, t_peer, dmu, dcov = res
         print(
-            f"  n={n:5d}: moment matching forward {fwd * 1e3:7.2f} ms/step; "
-            f"rollout forward+backward {fb / h * 1e3:7.2f} ms/step ({h} steps); peak RSS so far {peak:.0f} MB"
+            f"  n={n:5d}: ours {t_ours * 1e3:8.2f} ms, TorchRL {t_peer * 1e3:9.2f} ms, ratio {t_peer / t_ours:6.1f}x; "
+            f"max |mean diff| {dmu:.1e}, max |cov diff| {dcov:.1e}"
         )
 
 

@@ -88,9 +88,11 @@ class _PairContraction(torch.autograd.Function):
 
     @staticmethod
     def _q(u, v, a, bm):
-        q = torch.matmul(a, bm.mT).mul_(2.0)
-        q.add_(u.unsqueeze(-1)).add_(v.unsqueeze(-2))
-        return q.exp_()
+        # one matrix product gives the whole exponent: [2A, u, 1] [B, 1, v]^T = 2 A B^T + u 1^T + 1 v^T
+        one = torch.ones_like(u).unsqueeze(-1)
+        left = torch.cat([2.0 * a, u.unsqueeze(-1), one], -1)
+        right = torch.cat([bm, one, v.unsqueeze(-1)], -1)
+        return torch.matmul(left, right.mT).exp_()
 
     @staticmethod
     def forward(ctx, u, v, a, bm, wa, wb, k_inv):
@@ -163,6 +165,8 @@ def prepare(terms: PredictiveTerms) -> _Prepared:
     prior = None
     if terms.k_inv is not None:
         prior = terms.signal_var * (terms.prior_scale if terms.prior_scale is not None else 1.0)
+        if not terms.k_inv.is_contiguous():  # the elementwise products with Q stream through it
+            terms = PredictiveTerms(**{**terms.__dict__, "k_inv": terms.k_inv.contiguous()})
     return _Prepared(
         terms,
         pa,
