@@ -156,7 +156,8 @@ def bench_moments(args) -> None:
                 f"rollout forward+backward {fb / h * 1e3:7.2f} ms/step ({h} steps); peak RSS so far {peak:.0f} MB"
             )
     print(
-        "TorchRL GPWorldModel.uncertain_forward vs ours (4 outputs, 5 inputs, C all-ones, same data and hyperparameters):"
+        "TorchRL GPWorldModel.uncertain_forward vs ours "
+        "(4 outputs, 5 inputs, C all-ones, same data and hyperparameters):"
     )
     for n in args.n:
         if n > args.torchrl_max_n:
