@@ -159,3 +159,9 @@ def test_marginal_likelihood_matches_gpytorch_and_gradcheck():
         return exact_mll(x[:12], t[:12], y[:12].T, ls, sf2, sn2, (b @ b.T + torch.eye(2)).expand(2, 2, 2))
 
     assert torch.autograd.gradcheck(f, (ls, sf2, sn2, b))
+
+
+@pytest.mark.parametrize("kwargs, msg", [(dict(num_inducing=0), "num_inducing"), (dict(sparse_threshold=-1), "sparse")])
+def test_bad_sparse_settings(kwargs, msg):
+    with pytest.raises(ValueError, match=msg):
+        DependentGP(2, **kwargs)

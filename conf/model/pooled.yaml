@@ -6,3 +6,7 @@ fit_iterations: 100
 noise_floor: 1.0e-06
 snr_max: 500.0
 lengthscale_max: 100.0
+# moment matching: FITC with num_inducing inducing inputs when n > sparse_threshold (null: always exact)
+sparse_threshold: 300
+num_inducing: 300
+inducing_seed: 0

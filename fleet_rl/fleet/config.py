@@ -107,6 +107,9 @@ class ModelConfig:
     fit_iterations: int = 100
     snr_max: float = 500.0
     lengthscale_max: float = 100.0
+    sparse_threshold: int | None = 300  # FITC moment matching above this many samples (null: never)
+    num_inducing: int = 300
+    inducing_seed: int = 0
 
 
 @dataclass

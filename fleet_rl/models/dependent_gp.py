@@ -126,6 +126,10 @@ class DependentGP(torch.nn.Module):
         self.snr_max = float(snr_max)
         self.lengthscale_max = float(lengthscale_max)
         self._initial_correlation = initial_correlation
+        if sparse_threshold is not None and (not isinstance(sparse_threshold, int) or sparse_threshold < 0):
+            raise ValueError(f"sparse_threshold must be None or a non-negative integer, got {sparse_threshold!r}")
+        if not isinstance(num_inducing, int) or num_inducing < 1:
+            raise ValueError(f"num_inducing must be a positive integer, got {num_inducing!r}")
         self.sparse_threshold = sparse_threshold
         self.num_inducing = int(num_inducing)
         self.inducing_seed = int(inducing_seed)
