@@ -122,11 +122,16 @@ def _augment(spec: TaskSpec, mean, cov) -> _Joint:
     return joint
 
 
+def _bad_outputs(mean: torch.Tensor, cov: torch.Tensor) -> list[int]:
+    """State dimensions whose mean ``[B, S]`` or covariance ``[B, S, S]`` entries are not finite."""
+    bad = ~torch.isfinite(mean).all(0) | ~torch.isfinite(cov).all(0).all(0)
+    return bad.nonzero().flatten().tolist()
+
+
 def _failure(step: int, mean: torch.Tensor, cov: torch.Tensor, what: str, err: Exception) -> RolloutError:
     """A :class:`RolloutError` naming where the rollout broke: the first non-finite state, or ``what``."""
-    bad = ~torch.isfinite(mean).all(0) | ~torch.isfinite(cov).all(0).all(0)
-    if bad.any():
-        outs = bad.nonzero().flatten().tolist()
+    outs = _bad_outputs(mean, cov)
+    if outs:
         return RolloutError(f"non-finite state distribution after rollout step {step - 1}: GP output(s) {outs}")
     return RolloutError(f"{what} at rollout step {step}: {err}")
 
@@ -196,8 +201,7 @@ def rollout(
     # a NaN propagates forward, so one check at the end finds it; then name the first bad step
     if not (torch.isfinite(rewards).all() and torch.isfinite(covs).all() and torch.isfinite(means).all()):
         for k in range(1, horizon + 1):
-            err = _failure(k, means[:, k], covs[:, k], "expected reward", FloatingPointError("not finite"))
-            if "non-finite state" in str(err):
-                raise err
+            if _bad_outputs(means[:, k], covs[:, k]):
+                raise _failure(k, means[:, k], covs[:, k], "", FloatingPointError())
         raise RolloutError("non-finite expected reward in the rollout")
     return rewards, means, covs
