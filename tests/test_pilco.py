@@ -177,3 +177,22 @@ def test_policy_search_improves_expected_return():
     with torch.no_grad():
         assert abs(expected_return(pol, gp, spec, 10).item() - after) < 1e-12
     assert after >= before
+
+
+@pytest.mark.parametrize("form", ["tip", "state"])
+@pytest.mark.parametrize("env_name", ["pendulum", "cartpole"])
+def test_planner_reward_equals_env_reward(form, env_name):
+    """The planner's expected reward of a (nearly) deterministic state equals the env's reward."""
+    import gymnasium as gym
+
+    from fleet_rl.envs.fleet import ENV_IDS
+    from fleet_rl.pilco.rollout import _augment
+
+    spec = TaskSpec.pendulum(reward_form=form) if env_name == "pendulum" else TaskSpec.cartpole(reward_form=form)
+    env = gym.make(ENV_IDS[env_name], reward_form=form).unwrapped
+    state = torch.tensor([2.5, 0.3] if env_name == "pendulum" else [0.2, -0.1, 2.8, 0.4])
+    joint = _augment(spec, state[None], 1e-14 * torch.eye(len(state))[None])
+    r = expected_saturating_reward(joint.mean @ spec.tip.T, spec.tip @ joint.cov @ spec.tip.T, spec.target)
+    assert abs(r.item() - env.reward(state.numpy())) < 1e-9
+    with pytest.raises(ValueError, match="reward_form"):
+        gym.make(ENV_IDS[env_name], reward_form="height")

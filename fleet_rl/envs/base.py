@@ -27,7 +27,7 @@ import numpy as np
 from gymnasium import spaces
 
 from fleet_rl._checks import non_negative, positive
-from fleet_rl.pilco.reward import pole_tip, saturating_reward, tip_target
+from fleet_rl.pilco.reward import REWARD_FORMS, pole_tip, saturating_reward, tip_target, upright_state
 
 __all__ = ["SwingUpEnv", "rk4_zoh"]
 
@@ -77,6 +77,7 @@ class SwingUpEnv(gym.Env):
         gravity: float,
         noise_std: float,
         reward_width: float,
+        reward_form: str = "tip",
         substeps: int,
         render_mode: str | None,
     ) -> None:
@@ -86,6 +87,9 @@ class SwingUpEnv(gym.Env):
         self.gravity = positive(gravity, "gravity")
         self.noise_std = non_negative(noise_std, "noise_std")
         self.reward_width = positive(reward_width, "reward_width")
+        if reward_form not in REWARD_FORMS:
+            raise ValueError(f"reward_form must be one of {REWARD_FORMS}, got {reward_form!r}")
+        self.reward_form = reward_form
         if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
         self.substeps = int(substeps)
@@ -116,7 +120,13 @@ class SwingUpEnv(gym.Env):
         return pole_tip(state, self.length, cart=self.has_cart)
 
     def reward(self, state: np.ndarray) -> float:
-        """Saturating reward ``exp(-||tip - target||^2 / width^2)`` of the true state ``[S]``."""
+        """Saturating reward ``exp(-||p - p*||^2 / width^2)`` of the true state ``[S]``.
+
+        ``p`` is the pole tip (``reward_form="tip"``, target upright above the start) or the state
+        itself (``"state"``, target the upright state).
+        """
+        if self.reward_form == "state":
+            return float(saturating_reward(np.asarray(state), upright_state(self.state_dim), self.reward_width))
         return float(saturating_reward(self.pole_tip(state), self.target, self.reward_width))
 
     def _observe(self) -> np.ndarray:

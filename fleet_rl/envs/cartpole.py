@@ -49,6 +49,7 @@ class CartPoleSwingUpEnv(SwingUpEnv):
         dt: control interval (s); gravity: ``g`` (m/s²).
         noise_std: std of the Gaussian measurement noise on observations (0: none).
         reward_width: width ``w`` of the saturating reward.
+        reward_form: ``"tip"`` (pole-tip position, the default) or ``"state"`` (the literal state).
         substeps: RK4 steps per ``dt``.
         render_mode: ``None`` or ``"rgb_array"``.
     """
@@ -68,6 +69,7 @@ class CartPoleSwingUpEnv(SwingUpEnv):
         gravity: float = 9.82,
         noise_std: float = 0.01,
         reward_width: float = DEFAULT_WIDTH,
+        reward_form: str = "tip",
         substeps: int = 50,
         render_mode: str | None = None,
     ):
@@ -83,6 +85,7 @@ class CartPoleSwingUpEnv(SwingUpEnv):
             gravity=gravity,
             noise_std=noise_std,
             reward_width=reward_width,
+            reward_form=reward_form,
             substeps=substeps,
             render_mode=render_mode,
         )

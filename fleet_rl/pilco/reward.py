@@ -13,7 +13,9 @@ so that ``w = 0.5`` gives the paper's ``exp(-||p - p*||^2 / 0.5^2)``. Under ``p 
 
 ``p`` is the pole-tip position: ``(l sin θ, -l cos θ)`` for the pendulum and
 ``(x + l sin θ, -l cos θ)`` for the cart-pole (θ = 0 hanging down), with target ``(0, l)``:
-upright, above the start position. Both environments and the planner use these functions.
+upright, above the start position. The literal state-space form (``reward_form="state"``) uses
+``p = s`` with target the upright state (:func:`upright_state`). Both environments and the
+planner use these functions.
 
 References:
     M. P. Deisenroth. Efficient reinforcement learning using Gaussian processes. KIT, 2010, §3.
@@ -24,9 +26,18 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["saturating_reward", "pole_tip", "tip_target", "expected_saturating_reward", "DEFAULT_WIDTH"]
+__all__ = [
+    "saturating_reward",
+    "pole_tip",
+    "tip_target",
+    "upright_state",
+    "expected_saturating_reward",
+    "DEFAULT_WIDTH",
+    "REWARD_FORMS",
+]
 
 DEFAULT_WIDTH = 0.5
+REWARD_FORMS = ("tip", "state")
 
 
 def pole_tip(state, length: float, cart: bool = False):
@@ -41,6 +52,13 @@ def pole_tip(state, length: float, cart: bool = False):
 def tip_target(length: float):
     """Target tip position ``[2]``: the pole upright above the start position."""
     return np.array([0.0, float(length)])
+
+
+def upright_state(state_dim: int):
+    """Target state ``[S]`` of the literal state-space reward: ``[π, 0]`` or ``[0, 0, π, 0]``."""
+    if state_dim not in (2, 4):
+        raise ValueError(f"state_dim must be 2 (pendulum) or 4 (cart-pole), got {state_dim}")
+    return np.array([np.pi, 0.0]) if state_dim == 2 else np.array([0.0, 0.0, np.pi, 0.0])
 
 
 def saturating_reward(p, target, width: float = DEFAULT_WIDTH):

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import torch
 
 from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms, moment_match, prepare
-from fleet_rl.pilco.reward import DEFAULT_WIDTH, expected_saturating_reward
+from fleet_rl.pilco.reward import DEFAULT_WIDTH, REWARD_FORMS, expected_saturating_reward, upright_state
 from fleet_rl.pilco.transforms import trig_moments
 
 __all__ = ["TaskSpec", "rollout", "augment_state", "RolloutError"]
@@ -43,8 +43,9 @@ class TaskSpec:
         angles: indices of angle dims.
         gp_inputs: indices into the augmented state fed to the GP (the action is appended).
         policy_inputs: indices into the augmented state fed to the policy.
-        tip: ``[2, S + 2 * len(angles)]`` linear map from the augmented state to the pole tip.
-        target: ``[2]`` target tip position.
+        tip: ``[P, S + 2 * len(angles)]`` linear map from the augmented state to the rewarded
+            position (the pole tip, ``P = 2``; or the state itself for ``reward_form="state"``).
+        target: ``[P]`` its target.
         u_max: action bound.
         reward_width: ``w`` of the saturating reward.
         start_mean, start_cov: ``[S]``, ``[S, S]`` start-state distribution.
@@ -75,16 +76,32 @@ class TaskSpec:
         return self.state_dim + 2 * len(self.angles)
 
     @classmethod
-    def pendulum(cls, length: float = 1.0, u_max: float = 2.5, reward_width: float = DEFAULT_WIDTH) -> TaskSpec:
+    def pendulum(
+        cls, length: float = 1.0, u_max: float = 2.5, reward_width: float = DEFAULT_WIDTH, reward_form: str = "tip"
+    ) -> TaskSpec:
         """State ``[θ, θ̇]``; GP and policy see ``[θ̇, sin θ, cos θ]``; tip ``(l sin θ, -l cos θ)``."""
         tip = torch.tensor([[0.0, 0.0, length, 0.0], [0.0, 0.0, 0.0, -length]])
-        return cls(2, (0,), (1, 2, 3), (1, 2, 3), tip, torch.tensor([0.0, length]), u_max, reward_width)
+        proj, target = _reward_map(reward_form, 2, 4, tip, torch.tensor([0.0, length]))
+        return cls(2, (0,), (1, 2, 3), (1, 2, 3), proj, target, u_max, reward_width)
 
     @classmethod
-    def cartpole(cls, length: float = 0.5, u_max: float = 10.0, reward_width: float = DEFAULT_WIDTH) -> TaskSpec:
+    def cartpole(
+        cls, length: float = 0.5, u_max: float = 10.0, reward_width: float = DEFAULT_WIDTH, reward_form: str = "tip"
+    ) -> TaskSpec:
         """State ``[x, ẋ, θ, θ̇]``; GP and policy see ``[x, ẋ, θ̇, sin θ, cos θ]``; tip ``(x + l sin θ, -l cos θ)``."""
         tip = torch.tensor([[1.0, 0.0, 0.0, 0.0, length, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, -length]])
-        return cls(4, (2,), (0, 1, 3, 4, 5), (0, 1, 3, 4, 5), tip, torch.tensor([0.0, length]), u_max, reward_width)
+        proj, target = _reward_map(reward_form, 4, 6, tip, torch.tensor([0.0, length]))
+        return cls(4, (2,), (0, 1, 3, 4, 5), (0, 1, 3, 4, 5), proj, target, u_max, reward_width)
+
+
+def _reward_map(form: str, state_dim: int, aug_dim: int, tip: torch.Tensor, tip_target: torch.Tensor):
+    """``(projection [P, aug], target [P])`` of the reward: the pole tip, or the state itself."""
+    if form == "tip":
+        return tip, tip_target
+    if form != "state":
+        raise ValueError(f"reward_form must be one of {REWARD_FORMS}, got {form!r}")
+    proj = torch.eye(state_dim, aug_dim, dtype=torch.float64)
+    return proj, torch.as_tensor(upright_state(state_dim), dtype=torch.float64)
 
 
 def augment_state(s: torch.Tensor, angles: tuple[int, ...]) -> torch.Tensor:
