@@ -1,19 +1,9 @@
-import json
-from pathlib import Path
-
 import pytest
 import torch
+from conftest import reference_vectors
 
 from fleet_rl import DependentGP
 from fleet_rl.models.moments import PredictiveTerms, _PairContraction, moment_match
-
-VECTORS = Path(__file__).resolve().parents[2] / "shared" / "vectors" / "pilco_reference_vectors.json"
-
-
-def _reference():
-    if not VECTORS.exists():
-        pytest.skip(f"reference vectors not found at {VECTORS}")
-    return json.loads(VECTORS.read_text())
 
 
 def _t(x):
@@ -21,7 +11,7 @@ def _t(x):
 
 
 def _gp0_model(num_agents=1):
-    g = _reference()["gp0"]
+    g = reference_vectors("gp0")
     x, y = _t(g["inputs"]), _t(g["targets"])
     m = DependentGP(num_agents, coupling="pooled").set_data(x, y, torch.arange(len(x)) % num_agents)
     m.set_hyperparameters(

@@ -1,8 +1,6 @@
-import json
-from pathlib import Path
-
 import pytest
 import torch
+from conftest import reference_vectors
 
 from fleet_rl.models.moments import PredictiveTerms, moment_match
 from fleet_rl.pilco.policy import RBFPolicy
@@ -10,14 +8,6 @@ from fleet_rl.pilco.reward import expected_saturating_reward, saturating_reward
 from fleet_rl.pilco.rollout import RolloutError, TaskSpec, rollout
 from fleet_rl.pilco.search import expected_return, optimise_policy
 from fleet_rl.pilco.transforms import squash_moments, trig_moments
-
-VECTORS = Path(__file__).resolve().parents[2] / "shared" / "vectors" / "pilco_reference_vectors.json"
-
-
-def _ref(section):
-    if not VECTORS.exists():
-        pytest.skip(f"reference vectors not found at {VECTORS}")
-    return json.loads(VECTORS.read_text())[section]
 
 
 def _t(x):
@@ -33,7 +23,7 @@ def _mc_moments(samples_in, samples_out):
 
 
 def test_trig_matches_pilco():
-    r = _ref("trig")
+    r = reference_vectors("trig")
     m, s, v = trig_moments(_t(r["input_mean"])[None], _t(r["input_cov"])[None], r["angle_index_zero_based"])
     torch.testing.assert_close(m[0], _t(r["mean_sin_cos"]), atol=1e-8, rtol=0)
     torch.testing.assert_close(s[0], _t(r["cov_sin_cos"]), atol=1e-8, rtol=0)
@@ -41,7 +31,7 @@ def test_trig_matches_pilco():
 
 
 def test_sin_squash_matches_pilco():
-    r = _ref("sin_squash")
+    r = reference_vectors("sin_squash")
     m, s, v = squash_moments(_t([[r["input_mean"]]]), _t([[[r["input_var"]]]]), r["max"])
     assert abs(m.item() - r["output_mean"]) < 1e-8
     assert abs(s.item() - r["output_var"]) < 1e-8
@@ -49,7 +39,7 @@ def test_sin_squash_matches_pilco():
 
 
 def test_saturating_reward_matches_pilco():
-    r = _ref("sat_cost")
+    r = reference_vectors("sat_cost")
     w = _t(r["W"])
     width = (2.0 / w[0, 0]).sqrt().item()
     assert torch.allclose(w, (2.0 / width**2) * torch.eye(3))
