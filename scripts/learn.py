@@ -36,6 +36,9 @@ def main(argv=None) -> None:
     parser.add_argument("--episodes", type=int, default=7)
     parser.add_argument("--iterations", type=int, default=None, help="L-BFGS cap (default 75 / 150 as PILCO)")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument(
+        "--restarts", type=int, default=0, help="fresh policies tried when the search ends on a plateau"
+    )
     parser.add_argument("--out", type=Path, default=Path("results"))
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
@@ -49,7 +52,7 @@ def main(argv=None) -> None:
             continue
         env = gym.make(ENV_IDS[args.env])
         t0 = time.perf_counter()
-        rows = pilco(env, spec, episodes=args.episodes, iterations=iterations, seed=seed)
+        rows = pilco(env, spec, episodes=args.episodes, iterations=iterations, seed=seed, restarts=args.restarts)
         wall = time.perf_counter() - t0
         frame = pd.DataFrame(
             [

@@ -186,3 +186,20 @@ def test_planner_reward_equals_env_reward(form, env_name):
     assert abs(r.item() - env.reward(state.numpy())) < 1e-9
     with pytest.raises(ValueError, match="reward_form"):
         gym.make(ENV_IDS[env_name], reward_form="height")
+
+
+def test_pilco_loop_and_plateau_restarts():
+    import gymnasium as gym
+
+    from fleet_rl.envs.fleet import PENDULUM_ID
+    from fleet_rl.pilco.loop import pilco
+
+    def run(restarts):
+        env = gym.make(PENDULUM_ID)
+        kw = dict(episodes=1, horizon=5, iterations=3, seed=0, model_kwargs={"fit_iterations": 10}, progress=False)
+        return pilco(env, TaskSpec.pendulum(), restarts=restarts, plateau=float("inf"), **kw)
+
+    plain, restarted = run(0), run(2)
+    assert [r.episode for r in plain] == [0, 1] and plain[1].n_train == 5
+    assert plain[0].ret == restarted[0].ret  # same random episode
+    assert restarted[1].predicted_return >= plain[1].predicted_return

@@ -103,8 +103,15 @@ def pilco(
     seed: int = 0,
     model_kwargs: dict | None = None,
     progress: bool | None = None,
+    restarts: int = 0,
+    plateau: float = 0.01,
 ) -> list[EpisodeResult]:
     """Target-only PILCO: one random episode, then ``episodes`` learned ones.
+
+    Args:
+        restarts: when the policy search ends with an expected return below ``plateau`` (a flat
+            region of the saturating reward, where the gradient vanishes), optimise up to this many
+            freshly initialised policies as well and keep the best (0: never).
 
     Returns:
         ``episodes + 1`` :class:`EpisodeResult` rows with the real and predicted returns.
@@ -121,7 +128,16 @@ def pilco(
             x, y, torch.zeros(len(x), dtype=torch.long)
         )
         t1 = time.perf_counter()
-        predicted = optimise_policy(policy, model.predictive_terms(0), spec, horizon, iterations, progress=progress)
+        terms = model.predictive_terms(0)
+        predicted = optimise_policy(policy, terms, spec, horizon, iterations, progress=progress)
+        for _ in range(restarts if predicted < plateau else 0):
+            candidate = make_policy(spec, num_basis, gen)
+            value = optimise_policy(candidate, terms, spec, horizon, iterations, progress=progress)
+            if value > predicted:
+                policy.load_state_dict(candidate.state_dict())
+                predicted = value
+            if predicted >= plateau:
+                break
         t2 = time.perf_counter()
         data.append(run_episode(env, spec, horizon, policy, rng, seed + k))
         results.append(EpisodeResult(k, data[-1].ret, predicted, len(x), t1 - t0, t2 - t1, {"held": data[-1].held()}))
