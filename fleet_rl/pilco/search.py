@@ -60,7 +60,6 @@ def optimise_policy(
     best = {
         "value": -float("inf"),
         "evaluated": 0,
-        "rejected": 0,
         "state": {k: v.detach().clone() for k, v in policy.state_dict().items()},
     }
     show = sys.stderr.isatty() if progress is None else progress
@@ -78,7 +77,6 @@ def optimise_policy(
                 raise  # the starting point itself is broken: say so instead of optimising
             # a line-search trial step left the region where the rollout (or its gradient) is finite:
             # report a very poor, finite value with zero gradient so that the line search contracts
-            best["rejected"] += 1
             opt.zero_grad(set_to_none=False)
             return torch.tensor(_REJECTED, dtype=torch.float64)
         best["evaluated"] += 1
