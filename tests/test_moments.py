@@ -94,6 +94,35 @@ def test_pair_contraction_gradcheck():
     assert torch.autograd.gradcheck(lambda *a: _PairContraction.apply(*a, None)[0], args)
 
 
+def test_pair_contraction_chunked_equals_whole(monkeypatch):
+    """Forming Q a pair at a time (large n) gives the same values and gradients as all at once."""
+    import fleet_rl.models.moments as mm
+
+    g = torch.Generator().manual_seed(1)
+    b, p, n, d, e = 2, 6, 7, 3, 3
+    args = [
+        -torch.rand(b, p, n, generator=g, dtype=torch.float64),
+        -torch.rand(b, p, n, generator=g, dtype=torch.float64),
+        0.3 * torch.randn(b, p, n, d, generator=g, dtype=torch.float64),
+        0.3 * torch.randn(b, p, n, d, generator=g, dtype=torch.float64),
+        torch.randn(p, n, generator=g, dtype=torch.float64),
+        torch.randn(p, n, generator=g, dtype=torch.float64),
+    ]
+    k_inv = torch.randn(e, n, n, generator=g, dtype=torch.float64)
+
+    def run():
+        leaves = [x.clone().requires_grad_() for x in args]
+        bqb, tr = mm._PairContraction.apply(*leaves, k_inv)
+        (bqb.sin().sum() + tr.cos().sum()).backward()
+        return [bqb, tr] + [x.grad for x in leaves]
+
+    whole = run()
+    monkeypatch.setattr(mm, "STORE_Q_ELEMENTS", 2 * b * n * n)  # chunks of two pairs, one mixed
+    assert len(mm._pair_chunks(b, p, n)) == 3
+    for x, y in zip(whole, run(), strict=True):
+        torch.testing.assert_close(x, y, rtol=1e-12, atol=1e-12)
+
+
 def test_moment_match_gradcheck_in_mean_and_cov():
     m = _dependent_model()
     terms = m.predictive_terms(1)

@@ -6,7 +6,7 @@ from fleet_rl.models.moments import PredictiveTerms, moment_match
 from fleet_rl.pilco.policy import RBFPolicy
 from fleet_rl.pilco.reward import expected_saturating_reward, saturating_reward
 from fleet_rl.pilco.rollout import RolloutError, TaskSpec, rollout
-from fleet_rl.pilco.search import expected_return, optimise_policy
+from fleet_rl.pilco.search import expected_return, optimise_policy, optimise_with_restarts
 from fleet_rl.pilco.transforms import squash_moments, trig_moments
 
 
@@ -167,6 +167,33 @@ def test_policy_search_improves_expected_return():
     with torch.no_grad():
         assert abs(expected_return(pol, gp, spec, 10).item() - after) < 1e-12
     assert after >= before
+
+
+def test_restarts_only_on_plateau_and_keep_the_best():
+    spec = TaskSpec.pendulum()
+    gp = _toy_gp(spec)
+    gen = torch.Generator().manual_seed(3)
+    made = []
+
+    def fresh():
+        made.append(RBFPolicy(3, 1, u_max=2.5, generator=gen))
+        return made[-1]
+
+    kw = dict(iterations=3, progress=False)
+    pol = RBFPolicy(3, 1, u_max=2.5, generator=torch.Generator().manual_seed(0))
+    start = pol.state_dict()
+    first = optimise_policy(RBFPolicy(3, 1, u_max=2.5, generator=torch.Generator().manual_seed(0)), gp, spec, 6, **kw)
+    # never stuck: no fresh policy is drawn
+    assert optimise_with_restarts(pol, gp, spec, 6, fresh, restarts=2, plateau=-1.0, **kw) == first
+    assert made == []
+    # always "stuck": every restart is tried and the best policy is the one left in place
+    pol.load_state_dict(start)
+    best = optimise_with_restarts(pol, gp, spec, 6, fresh, restarts=2, plateau=float("inf"), **kw)
+    assert len(made) == 2 and best >= first
+    with torch.no_grad():
+        assert abs(expected_return(pol, gp, spec, 6).item() - best) < 1e-12
+    with pytest.raises(ValueError, match="restarts"):
+        optimise_with_restarts(pol, gp, spec, 6, fresh, restarts=-1, **kw)
 
 
 @pytest.mark.parametrize("form", ["tip", "state"])

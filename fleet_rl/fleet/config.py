@@ -128,6 +128,8 @@ class OptimConfig:
     method: Method = Method.lbfgs
     iterations: int = 75
     lr: float = 0.01
+    restarts: int = 3  # fresh policies tried when a search ends on the reward's plateau
+    plateau: float = 0.01  # the expected return below which a search counts as stuck
 
 
 @dataclass

@@ -91,6 +91,7 @@ def build_plan(cfg: DictConfig) -> ExperimentPlan:
     _need_int(cfg.episodes, "episodes", 0)
     _need_int(cfg.horizon, "horizon", 1)
     _need_int(cfg.optim.iterations, "optim.iterations", 0)
+    _need_int(cfg.optim.restarts, "optim.restarts", 0)
     _need_int(cfg.policy.num_basis, "policy.num_basis", 1)
     _need_int(cfg.model.fit_iterations, "model.fit_iterations", 0)
     _need_int(cfg.threads, "threads", 0)

@@ -26,7 +26,7 @@ from fleet_rl.fleet.checkpoint import episodes_from_state, episodes_to_state, rn
 from fleet_rl.fleet.config import Coupling, DataSharing, Policies
 from fleet_rl.fleet.sharing import candidate_agents, correlation_matrix, most_similar
 from fleet_rl.pilco.loop import Episode, run_episode, transitions
-from fleet_rl.pilco.search import optimise_policy
+from fleet_rl.pilco.search import optimise_with_restarts
 
 __all__ = ["Seeding", "TrialSetup", "Trial"]
 
@@ -66,7 +66,7 @@ class TrialSetup:
         policies: one ``shared`` policy (optimised through ``learners[0]``'s process) or one ``per_agent``.
         data: which samples each policy's model sees.
         model, policy: the ``model`` and ``policy`` config groups (``_target_`` nodes).
-        optim: ``method``, ``iterations``, ``lr`` of the policy search.
+        optim: ``method``, ``iterations``, ``lr``, ``restarts``, ``plateau`` of the policy search.
         horizon: steps per episode and planning horizon.
         seeding: the trial's randomness.
         fixed_data: the non-learners' samples (fleet agents' own earlier runs), by agent.
@@ -110,8 +110,8 @@ class Trial:
         self.next_episode = 0
         # the agent through whose process each policy is optimised
         self.owners = list(setup.learners) if setup.policies == Policies.per_agent else [setup.learners[0]]
-        make_policy = instantiate(setup.policy, _partial_=True)
-        self.policies = [make_policy(spec=setup.fleet.specs[a], generator=self.gen) for a in self.owners]
+        self.make_policy = instantiate(setup.policy, _partial_=True)
+        self.policies = [self.make_policy(spec=setup.fleet.specs[a], generator=self.gen) for a in self.owners]
         self.model_record: dict = {}
 
     # ------------------------------------------------------------------ state
@@ -187,12 +187,16 @@ class Trial:
         model, corr, dt = self._fit(agents, coupling, cache, matrices, "plan")
         fit_seconds += dt
         t0 = time.perf_counter()
-        predicted = optimise_policy(
+        spec = s.fleet.specs[owner]
+        predicted = optimise_with_restarts(
             policy,
             model.predictive_terms(agents.index(owner)),
-            s.fleet.specs[owner],
+            spec,
             s.horizon,
-            s.optim.iterations,
+            lambda: self.make_policy(spec=spec, generator=self.gen),
+            s.optim.restarts,
+            s.optim.plateau,
+            iterations=s.optim.iterations,
             method=str(getattr(s.optim.method, "value", s.optim.method)),
             lr=s.optim.lr,
             progress=s.progress,

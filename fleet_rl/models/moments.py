@@ -73,8 +73,15 @@ def pair_indices(e: int, device=None) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.tensor(a, device=device), torch.tensor(b, device=device)
 
 
-# keep Q for the backward pass when it holds at most this many elements (else recompute it)
+# keep Q for the backward pass when it holds at most this many elements (else recompute it); larger
+# Q are formed in chunks of output pairs of about this many elements, which bounds the memory
 STORE_Q_ELEMENTS = 2_000_000
+
+
+def _pair_chunks(b: int, p: int, n: int) -> list[tuple[int, int]]:
+    """Ranges of pairs ``[start, stop)`` whose ``Q`` hold at most ``STORE_Q_ELEMENTS`` (at least one pair)."""
+    step = max(1, STORE_Q_ELEMENTS // max(1, b * n * n))
+    return [(s, min(p, s + step)) for s in range(0, p, step)]
 
 
 class _PairContraction(torch.autograd.Function):
@@ -82,8 +89,11 @@ class _PairContraction(torch.autograd.Function):
 
     Shapes: ``u, v [B, P, n]``, ``A, Bm [B, P, n, D]``, ``wa, wb [P, n]``, ``k_inv [E, n, n]``
     (the first ``E`` pairs are the diagonal ones) or ``None``. Returns ``[B, P]`` and ``[B, E]``.
-    The backward pass needs ``Q`` only in matrix products, and ``Q ∘ K^{-1}`` for the ``E``
-    diagonal pairs; ``Q`` is kept if small, else recomputed.
+
+    ``Q`` is formed a chunk of pairs at a time (:func:`_pair_chunks`) and kept for the backward
+    pass only when it fits in one chunk; otherwise the backward pass recomputes it. The backward
+    pass touches each ``Q`` in two matrix products (plus one elementwise pass for the ``E``
+    diagonal pairs, whose gradient ``G = Q ∘ (g wa wb^T + g_tr K^{-1})`` is formed explicitly).
     """
 
     @staticmethod
@@ -96,40 +106,64 @@ class _PairContraction(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, u, v, a, bm, wa, wb, k_inv):
-        q = _PairContraction._q(u, v, a, bm)  # [B, P, n, n]
-        qwb = torch.matmul(q, wb.unsqueeze(-1)).squeeze(-1)  # [B, P, n]
+        b, p, n = u.shape
+        e = 0 if k_inv is None else k_inv.shape[0]
+        chunks = _pair_chunks(b, p, n)
+        qwb = u.new_empty(b, p, n)
+        tr = u.new_empty(b, e)
+        keep = None
+        for s0, s1 in chunks:
+            q = _PairContraction._q(u[:, s0:s1], v[:, s0:s1], a[:, s0:s1], bm[:, s0:s1])  # [B, c, n, n]
+            qwb[:, s0:s1] = torch.matmul(q, wb[s0:s1].unsqueeze(-1)).squeeze(-1)
+            if s0 < e:  # trace terms of the diagonal pairs: one dot product each, no [n, n] temporary
+                k = min(s1, e) - s0
+                flat = q[:, :k].reshape(b, k, 1, n * n)
+                tr[:, s0 : s0 + k] = torch.matmul(flat, k_inv[s0 : s0 + k].reshape(k, n * n, 1)).reshape(b, k)
+            if len(chunks) == 1:
+                keep = q
         bqb = (wa * qwb).sum(-1)
-        if k_inv is None:
-            tr = u.new_zeros(u.shape[0], 0)
-        else:
-            tr = (q[:, : k_inv.shape[0]] * k_inv).sum((-1, -2))
-        keep = q if q.numel() <= STORE_Q_ELEMENTS else None
         ctx.save_for_backward(u, v, a, bm, wa, wb, k_inv, keep, qwb)
         return bqb, tr
 
     @staticmethod
     def backward(ctx, g_bqb, g_tr):
-        u, v, a, bm, wa, wb, k_inv, q, qwb = ctx.saved_tensors
-        if q is None:
-            q = _PairContraction._q(u, v, a, bm)
+        u, v, a, bm, wa, wb, k_inv, keep, qwb = ctx.saved_tensors
+        b, p, n = u.shape
+        e = 0 if k_inv is None else k_inv.shape[0]
         g1 = g_bqb.unsqueeze(-1)  # [B, P, 1]
-        qtwa = torch.matmul(q.mT, wa.unsqueeze(-1)).squeeze(-1)  # [B, P, n]
-        # G = dL/dlogQ = Q ∘ (g1 wa wb^T + g2 K^{-1}); its row/column sums and products with A, B
-        d_u = g1 * wa * qwb
-        d_v = g1 * wb * qtwa
-        d_a = 2.0 * (g1 * wa).unsqueeze(-1) * torch.matmul(q, wb.unsqueeze(-1) * bm)
-        d_b = 2.0 * (g1 * wb).unsqueeze(-1) * torch.matmul(q.mT, wa.unsqueeze(-1) * a)
-        if k_inv is not None:
-            e = k_inv.shape[0]
-            qk = q[:, :e] * k_inv * g_tr[..., None, None]  # [B, E, n, n]
-            pad = (0, 0, 0, u.shape[1] - e)
-            d_u = d_u + torch.nn.functional.pad(qk.sum(-1), pad)
-            d_v = d_v + torch.nn.functional.pad(qk.sum(-2), pad)
-            pad4 = (0, 0, 0, 0, 0, u.shape[1] - e)
-            d_a = d_a + torch.nn.functional.pad(2.0 * torch.matmul(qk, bm[:, :e]), pad4)
-            d_b = d_b + torch.nn.functional.pad(2.0 * torch.matmul(qk.mT, a[:, :e]), pad4)
+        ga, gb = g1 * wa, g1 * wb  # [B, P, n]
+        d_u, d_v = torch.empty_like(u), torch.empty_like(v)
+        d_a, d_b = torch.empty_like(a), torch.empty_like(bm)
+        qtwa = torch.empty_like(u) if ctx.needs_input_grad[5] else None  # Q^T wa
+        for s0, s1 in _pair_chunks(b, p, n):
+            q = keep if keep is not None else _PairContraction._q(u[:, s0:s1], v[:, s0:s1], a[:, s0:s1], bm[:, s0:s1])
+            m = min(max(e, s0), s1)  # pairs [s0, m) are diagonal, [m, s1) off-diagonal
+            if m > s0:  # G = Q ∘ (g wa wb^T + g_tr K^{-1}), then its row sums and products with B, A
+                dg = slice(s0, m)
+                big = torch.addcmul(k_inv[dg] * g_tr[:, dg, None, None], ga[:, dg, :, None], wb[dg, None, :])
+                big.mul_(q[:, : m - s0])
+                ones = torch.ones_like(u[:, dg]).unsqueeze(-1)
+                ra = torch.matmul(big, torch.cat([bm[:, dg], ones], -1))  # [B, k, n, D + 1]
+                rb = torch.matmul(big.mT, torch.cat([a[:, dg], ones], -1))
+                d_a[:, dg], d_u[:, dg] = 2.0 * ra[..., :-1], ra[..., -1]
+                d_b[:, dg], d_v[:, dg] = 2.0 * rb[..., :-1], rb[..., -1]
+                if qtwa is not None:
+                    qtwa[:, dg] = torch.matmul(q[:, : m - s0].mT, wa[dg].unsqueeze(-1)).squeeze(-1)
+            if s1 > m:  # G = g Q ∘ wa wb^T: matrix products with Q itself
+                od = slice(m, s1)
+                qo = q[:, m - s0 :]
+                ra = torch.matmul(qo, wb[od].unsqueeze(-1) * bm[:, od])  # [B, k, n, D]
+                rb = torch.matmul(
+                    qo.mT, torch.cat([wa[od].unsqueeze(-1) * a[:, od], wa[od].expand_as(u[:, od]).unsqueeze(-1)], -1)
+                )
+                d_a[:, od] = 2.0 * ga[:, od].unsqueeze(-1) * ra
+                d_u[:, od] = ga[:, od] * qwb[:, od]
+                d_b[:, od] = 2.0 * gb[:, od].unsqueeze(-1) * rb[..., :-1]
+                d_v[:, od] = gb[:, od] * rb[..., -1]
+                if qtwa is not None:
+                    qtwa[:, od] = rb[..., -1]
         d_wa = (g1 * qwb).sum(0) if ctx.needs_input_grad[4] else None
-        d_wb = (g1 * qtwa).sum(0) if ctx.needs_input_grad[5] else None
+        d_wb = (g1 * qtwa).sum(0) if qtwa is not None else None
         return d_u, d_v, d_a, d_b, d_wa, d_wb, None
 
 

@@ -8,6 +8,15 @@ References:
 from fleet_rl.pilco.loop import pilco
 from fleet_rl.pilco.policy import RBFPolicy
 from fleet_rl.pilco.rollout import RolloutError, TaskSpec, rollout
-from fleet_rl.pilco.search import expected_return, optimise_policy
+from fleet_rl.pilco.search import expected_return, optimise_policy, optimise_with_restarts
 
-__all__ = ["RBFPolicy", "RolloutError", "TaskSpec", "expected_return", "optimise_policy", "pilco", "rollout"]
+__all__ = [
+    "RBFPolicy",
+    "RolloutError",
+    "TaskSpec",
+    "expected_return",
+    "optimise_policy",
+    "optimise_with_restarts",
+    "pilco",
+    "rollout",
+]

@@ -16,7 +16,7 @@ import torch
 from fleet_rl.models import DependentGP
 from fleet_rl.pilco.policy import RBFPolicy
 from fleet_rl.pilco.rollout import TaskSpec, augment_state
-from fleet_rl.pilco.search import optimise_policy
+from fleet_rl.pilco.search import optimise_with_restarts
 
 __all__ = ["Episode", "run_episode", "transitions", "make_policy", "pilco", "EpisodeResult"]
 
@@ -129,15 +129,17 @@ def pilco(
         )
         t1 = time.perf_counter()
         terms = model.predictive_terms(0)
-        predicted = optimise_policy(policy, terms, spec, horizon, iterations, progress=progress)
-        for _ in range(restarts if predicted < plateau else 0):
-            candidate = make_policy(spec, num_basis, gen)
-            value = optimise_policy(candidate, terms, spec, horizon, iterations, progress=progress)
-            if value > predicted:
-                policy.load_state_dict(candidate.state_dict())
-                predicted = value
-            if predicted >= plateau:
-                break
+        predicted = optimise_with_restarts(
+            policy,
+            terms,
+            spec,
+            horizon,
+            lambda: make_policy(spec, num_basis, gen),
+            restarts,
+            plateau,
+            iterations=iterations,
+            progress=progress,
+        )
         t2 = time.perf_counter()
         data.append(run_episode(env, spec, horizon, policy, rng, seed + k))
         results.append(EpisodeResult(k, data[-1].ret, predicted, len(x), t1 - t0, t2 - t1, {"held": data[-1].held()}))

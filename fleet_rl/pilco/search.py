@@ -7,6 +7,7 @@ References:
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 
 import torch
 from tqdm.auto import tqdm
@@ -16,7 +17,7 @@ from fleet_rl.pilco.rollout import RolloutError, TaskSpec, rollout
 
 _REJECTED = 1e6  # loss reported for a trial step whose rollout is not finite
 
-__all__ = ["expected_return", "optimise_policy"]
+__all__ = ["expected_return", "optimise_policy", "optimise_with_restarts"]
 
 
 def expected_return(policy, gp: PredictiveTerms, spec: TaskSpec, horizon: int) -> torch.Tensor:
@@ -121,3 +122,43 @@ def optimise_policy(
         bar.close()
     policy.load_state_dict(best["state"])
     return best["value"]
+
+
+def optimise_with_restarts(
+    policy,
+    gp: PredictiveTerms,
+    spec: TaskSpec,
+    horizon: int,
+    new_policy: Callable[[], torch.nn.Module],
+    restarts: int = 0,
+    plateau: float = 0.01,
+    **search,
+) -> float:
+    """:func:`optimise_policy`, then fresh policies while the best expected return is on a plateau.
+
+    Far from the target the saturating reward is flat and its gradient vanishes, so a search can end
+    where it started. When the best expected return is below ``plateau``, up to ``restarts`` policies
+    from ``new_policy()`` are optimised as well (stopping at the first that leaves the plateau); the
+    best one is loaded into ``policy``.
+
+    Args:
+        new_policy: builds a freshly initialised policy (it draws from the caller's seeded generator).
+        restarts: the most fresh policies tried (0: plain :func:`optimise_policy`).
+        plateau: the expected return below which the search counts as stuck.
+        **search: passed to :func:`optimise_policy` (``iterations``, ``method``, ``lr``, ``progress``).
+
+    Returns:
+        the best expected return found.
+    """
+    if restarts < 0:
+        raise ValueError(f"restarts must be >= 0, got {restarts}")
+    best = optimise_policy(policy, gp, spec, horizon, **search)
+    for _ in range(restarts):
+        if best >= plateau:
+            break
+        candidate = new_policy()
+        value = optimise_policy(candidate, gp, spec, horizon, **search)
+        if value > best:
+            policy.load_state_dict(candidate.state_dict())
+            best = value
+    return best
