@@ -1,6 +1,10 @@
 """Benchmarks of fleet_rl (speed and memory; not tests).
 
 python scripts/bench.py fit        # dependent-GP fit: 5 agents, 4 outputs, 1,500 samples
+python scripts/bench.py moments    # moment matching and rollouts, n in {100, 400, 1600}, vs TorchRL
+
+Each n of ``moments`` runs in a fresh process, so the peak memory it prints belongs to that n alone
+(the resident set of the process, libraries included; the imports alone are printed first).
 """
 
 from __future__ import annotations
@@ -104,57 +108,82 @@ def _torchrl_step(n: int, repeats: int):
     return t_ours, t_peer, dmu, dcov
 
 
-def bench_moments(args) -> None:
+def _peak_rss_mb() -> float:
     import resource
 
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _imports_only() -> float:
+    """Peak resident memory (MB) of a process that only imported the libraries."""
+    return _peak_rss_mb()
+
+
+def _moments_at(n: int, threads: int, horizon: int, repeats: int) -> list[str]:
+    """Time moment matching and a rollout's forward+backward at ``n`` training points (one process)."""
     from fleet_rl.models.moments import moment_match, prepare
     from fleet_rl.pilco.policy import RBFPolicy
     from fleet_rl.pilco.rollout import TaskSpec, rollout
 
-    torch.set_num_threads(args.threads)
-    e, d, h = 4, 5, args.horizon
+    torch.set_num_threads(threads)
+    e, h = 4, horizon
     spec = TaskSpec.cartpole()  # 4 outputs; GP input: 5 augmented-state dims + 1 action
     spec_inputs = len(spec.gp_inputs) + 1
-    print(
-        f"moments: E={e} outputs, {spec_inputs} GP inputs (bench spec: {d} state-action dims + action), "
-        f"float64, {args.threads} threads, best of {args.repeats}"
+    g = torch.Generator().manual_seed(0)
+    a = 3
+    corr = torch.full((a, a), 0.8, dtype=torch.float64) + 0.2 * torch.eye(a, dtype=torch.float64)
+    x, y, t = sample_icm(
+        corr, n // a + 1, num_inputs=spec_inputs, num_outputs=e, lengthscale=1.5, shared_inputs=False, seed=1
     )
+    x, y, t = x[:n], 0.3 * y[:n], t[:n]
+    model = DependentGP(a).set_data(x, y, t)
+    model.set_hyperparameters(
+        lengthscales=torch.full((e, spec_inputs), 1.5, dtype=torch.float64),
+        signal_variances=torch.full((e,), 0.1, dtype=torch.float64),
+        noise_variances=torch.full((e,), 1e-3, dtype=torch.float64),
+        correlation=corr,
+    )
+    lines = []
+    modes = [("exact", False)] + ([("sparse", True)] if model.uses_sparse() else [])
+    for label, sparse in modes:
+        terms = prepare(model.predictive_terms(0, sparse=sparse))
+        m = torch.zeros(1, spec_inputs, dtype=torch.float64)
+        s = 0.1 * torch.eye(spec_inputs, dtype=torch.float64).unsqueeze(0)
+        with torch.no_grad():
+            fwd = _timed(lambda terms=terms, m=m, s=s: moment_match(terms, m, s), repeats)
+        pol = RBFPolicy(len(spec.policy_inputs), 1, spec.u_max, 10, generator=g)
+
+        def fwd_bwd(pol=pol, terms=terms):
+            pol.zero_grad()
+            r, _, _ = rollout(pol, terms, spec, h)
+            r.sum().backward()
+
+        fb = _timed(fwd_bwd, max(1, repeats // 2))
+        size = f"M={terms.terms.inputs.shape[0]}" if sparse else "full"
+        lines.append(
+            f"  n={n:5d} {label:6s} ({size}): moment matching forward {fwd * 1e3:7.2f} ms/step; "
+            f"rollout forward+backward {fb / h * 1e3:7.2f} ms/step ({h} steps); "
+            f"peak RSS of this process {_peak_rss_mb():.0f} MB"
+        )
+    return lines
+
+
+def bench_moments(args) -> None:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    torch.set_num_threads(args.threads)  # the TorchRL comparison runs in this process
+    spawn = multiprocessing.get_context("spawn")
+    print(
+        f"moments: E=4 outputs, 6 GP inputs (5 augmented-state dims + action), float64, "
+        f"{args.threads} threads, best of {args.repeats}"
+    )
+    with ProcessPoolExecutor(1, mp_context=spawn) as pool:
+        print(f"  peak RSS of a process that only imported the libraries: {pool.submit(_imports_only).result():.0f} MB")
     for n in args.n:
-        g = torch.Generator().manual_seed(0)
-        a = 3
-        corr = torch.full((a, a), 0.8, dtype=torch.float64) + 0.2 * torch.eye(a, dtype=torch.float64)
-        x, y, t = sample_icm(
-            corr, n // a + 1, num_inputs=spec_inputs, num_outputs=e, lengthscale=1.5, shared_inputs=False, seed=1
-        )
-        x, y, t = x[:n], 0.3 * y[:n], t[:n]
-        model = DependentGP(a).set_data(x, y, t)
-        model.set_hyperparameters(
-            lengthscales=torch.full((e, spec_inputs), 1.5, dtype=torch.float64),
-            signal_variances=torch.full((e,), 0.1, dtype=torch.float64),
-            noise_variances=torch.full((e,), 1e-3, dtype=torch.float64),
-            correlation=corr,
-        )
-        modes = [("exact", False)] + ([("sparse", True)] if model.uses_sparse() else [])
-        for label, sparse in modes:
-            terms = prepare(model.predictive_terms(0, sparse=sparse))
-            m = torch.zeros(1, spec_inputs, dtype=torch.float64)
-            s = 0.1 * torch.eye(spec_inputs, dtype=torch.float64).unsqueeze(0)
-            with torch.no_grad():
-                fwd = _timed(lambda terms=terms, m=m, s=s: moment_match(terms, m, s), args.repeats)
-            pol = RBFPolicy(len(spec.policy_inputs), 1, spec.u_max, 10, generator=g)
-
-            def fwd_bwd(pol=pol, terms=terms):
-                pol.zero_grad()
-                r, _, _ = rollout(pol, terms, spec, h)
-                r.sum().backward()
-
-            fb = _timed(fwd_bwd, max(1, args.repeats // 2))
-            peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-            size = f"M={terms.terms.inputs.shape[0]}" if sparse else "full"
-            print(
-                f"  n={n:5d} {label:6s} ({size}): moment matching forward {fwd * 1e3:7.2f} ms/step; "
-                f"rollout forward+backward {fb / h * 1e3:7.2f} ms/step ({h} steps); peak RSS so far {peak:.0f} MB"
-            )
+        with ProcessPoolExecutor(1, mp_context=spawn) as pool:  # a fresh process per n
+            for line in pool.submit(_moments_at, n, args.threads, args.horizon, args.repeats).result():
+                print(line, flush=True)
     print(
         "TorchRL GPWorldModel.uncertain_forward vs ours "
         "(4 outputs, 5 inputs, C all-ones, same data and hyperparameters):"

@@ -1,6 +1,6 @@
 """Merge runs into results/pendulum.csv, results/cartpole.csv, results/correlations.csv.
 
-python scripts/collect.py [ROOT ...] [--out results]      (ROOT default: outputs)
+python scripts/collect.py [ROOT ...] [--out results] [--finished-only]      (ROOT default: outputs)
 """
 
 import argparse
@@ -14,10 +14,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("roots", nargs="*", default=["outputs"], help="directories holding run directories")
     parser.add_argument("--out", default="results", help="output directory (default: results)")
+    parser.add_argument("--finished-only", action="store_true", help="leave out runs that have not finished")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
-        written = collect(args.roots, args.out)
+        written = collect(args.roots, args.out, finished_only=args.finished_only)
     except ValueError as err:
         print(f"collect: error: {err}", file=sys.stderr)
         sys.exit(2)

@@ -136,3 +136,14 @@ def test_collect_refuses_overlapping_runs(tmp_path):
     _fixture_sweep(tmp_path / "b", seeds=(0,))
     with pytest.raises(ValueError, match="runs overlap"):
         collect([tmp_path / "a", tmp_path / "b"], tmp_path / "results")
+
+
+def test_collect_finished_only_leaves_out_running_runs(tmp_path):
+    _fixture_sweep(tmp_path / "multirun", seeds=(0, 1))
+    write_json(tmp_path / "multirun" / "naive" / "seed=1" / "status.json", {"finished": False})
+    collect([tmp_path / "multirun"], tmp_path / "all")
+    collect([tmp_path / "multirun"], tmp_path / "done", finished_only=True)
+    every, done = pd.read_csv(tmp_path / "all" / "pendulum.csv"), pd.read_csv(tmp_path / "done" / "pendulum.csv")
+    assert ((every["experiment"] == "naive") & (every["seed"] == 1)).any()
+    assert not ((done["experiment"] == "naive") & (done["seed"] == 1)).any()
+    assert len(every) - len(done) == 4 * 2  # that run's 4 episodes of 2 agents

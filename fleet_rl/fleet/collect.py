@@ -53,8 +53,12 @@ def _check_unique(df: pd.DataFrame, key: list[str], what: str) -> None:
         raise ValueError(f"{int(dup.sum())} rows of {what} share their key ({where}, ...): runs overlap")
 
 
-def collect(roots, out_dir: str | Path = "results") -> dict[str, Path]:
+def collect(roots, out_dir: str | Path = "results", finished_only: bool = False) -> dict[str, Path]:
     """Write the merged CSVs of all runs below ``roots`` to ``out_dir``; return their paths by name.
+
+    Args:
+        finished_only: leave out runs that have not finished (by default their rows so far are
+            included, with a warning), e.g. to commit the finished part of a sweep still running.
 
     Raises:
         ValueError: no runs, or overlapping runs.
@@ -66,10 +70,15 @@ def collect(roots, out_dir: str | Path = "results") -> dict[str, Path]:
     for run in runs:
         status = run / STATUS_JSON
         if status.exists() and not json.loads(status.read_text()).get("finished", False):
+            if finished_only:
+                log.info("run %s is not finished: left out", run)
+                continue
             log.warning("run %s is not finished: its rows so far are included", run)
         episodes.append(pd.read_csv(run / EPISODES_CSV, dtype={"shared_with": str}))
         if (run / CORRELATIONS_CSV).exists():
             correlations.append(pd.read_csv(run / CORRELATIONS_CSV))
+    if not episodes:
+        raise ValueError(f"no finished run below {', '.join(map(str, roots))}")
     df = pd.concat(episodes, ignore_index=True)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
