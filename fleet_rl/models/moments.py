@@ -109,18 +109,21 @@ class _PairContraction(torch.autograd.Function):
         b, p, n = u.shape
         e = 0 if k_inv is None else k_inv.shape[0]
         chunks = _pair_chunks(b, p, n)
-        qwb = u.new_empty(b, p, n)
-        tr = u.new_empty(b, e)
-        keep = None
+        qwb, tr, keep = [], [], None
         for s0, s1 in chunks:
-            q = _PairContraction._q(u[:, s0:s1], v[:, s0:s1], a[:, s0:s1], bm[:, s0:s1])  # [B, c, n, n]
-            qwb[:, s0:s1] = torch.matmul(q, wb[s0:s1].unsqueeze(-1)).squeeze(-1)
+            whole = (s0, s1) == (0, p)
+            q = _PairContraction._q(
+                *((u, v, a, bm) if whole else (u[:, s0:s1], v[:, s0:s1], a[:, s0:s1], bm[:, s0:s1]))
+            )
+            qwb.append(torch.matmul(q, (wb if whole else wb[s0:s1]).unsqueeze(-1)).squeeze(-1))
             if s0 < e:  # trace terms of the diagonal pairs: one dot product each, no [n, n] temporary
                 k = min(s1, e) - s0
                 flat = q[:, :k].reshape(b, k, 1, n * n)
-                tr[:, s0 : s0 + k] = torch.matmul(flat, k_inv[s0 : s0 + k].reshape(k, n * n, 1)).reshape(b, k)
-            if len(chunks) == 1:
+                tr.append(torch.matmul(flat, k_inv[s0 : s0 + k].reshape(k, n * n, 1)).reshape(b, k))
+            if whole:
                 keep = q
+        qwb = _cat(qwb, 1)
+        tr = _cat(tr, 1) if tr else u.new_zeros(b, 0)
         bqb = (wa * qwb).sum(-1)
         ctx.save_for_backward(u, v, a, bm, wa, wb, k_inv, keep, qwb)
         return bqb, tr
@@ -132,39 +135,49 @@ class _PairContraction(torch.autograd.Function):
         e = 0 if k_inv is None else k_inv.shape[0]
         g1 = g_bqb.unsqueeze(-1)  # [B, P, 1]
         ga, gb = g1 * wa, g1 * wb  # [B, P, n]
-        d_u, d_v = torch.empty_like(u), torch.empty_like(v)
-        d_a, d_b = torch.empty_like(a), torch.empty_like(bm)
-        qtwa = torch.empty_like(u) if ctx.needs_input_grad[5] else None  # Q^T wa
+        want_wb = ctx.needs_input_grad[5]
+        parts = {name: [] for name in ("u", "v", "a", "b", "qtwa")}  # blocks of pairs, in pair order
         for s0, s1 in _pair_chunks(b, p, n):
             q = keep if keep is not None else _PairContraction._q(u[:, s0:s1], v[:, s0:s1], a[:, s0:s1], bm[:, s0:s1])
             m = min(max(e, s0), s1)  # pairs [s0, m) are diagonal, [m, s1) off-diagonal
             if m > s0:  # G = Q ∘ (g wa wb^T + g_tr K^{-1}), then its row sums and products with B, A
                 dg = slice(s0, m)
+                qd = q if m - s0 == q.shape[1] else q[:, : m - s0]
                 big = torch.addcmul(k_inv[dg] * g_tr[:, dg, None, None], ga[:, dg, :, None], wb[dg, None, :])
-                big.mul_(q[:, : m - s0])
+                big.mul_(qd)
                 ones = torch.ones_like(u[:, dg]).unsqueeze(-1)
                 ra = torch.matmul(big, torch.cat([bm[:, dg], ones], -1))  # [B, k, n, D + 1]
                 rb = torch.matmul(big.mT, torch.cat([a[:, dg], ones], -1))
-                d_a[:, dg], d_u[:, dg] = 2.0 * ra[..., :-1], ra[..., -1]
-                d_b[:, dg], d_v[:, dg] = 2.0 * rb[..., :-1], rb[..., -1]
-                if qtwa is not None:
-                    qtwa[:, dg] = torch.matmul(q[:, : m - s0].mT, wa[dg].unsqueeze(-1)).squeeze(-1)
+                parts["a"].append(2.0 * ra[..., :-1])
+                parts["u"].append(ra[..., -1])
+                parts["b"].append(2.0 * rb[..., :-1])
+                parts["v"].append(rb[..., -1])
+                if want_wb:
+                    parts["qtwa"].append(torch.matmul(qd.mT, wa[dg].unsqueeze(-1)).squeeze(-1))
             if s1 > m:  # G = g Q ∘ wa wb^T: matrix products with Q itself
+                whole = (m, s1) == (0, p)
                 od = slice(m, s1)
-                qo = q[:, m - s0 :]
-                ra = torch.matmul(qo, wb[od].unsqueeze(-1) * bm[:, od])  # [B, k, n, D]
-                rb = torch.matmul(
-                    qo.mT, torch.cat([wa[od].unsqueeze(-1) * a[:, od], wa[od].expand_as(u[:, od]).unsqueeze(-1)], -1)
-                )
-                d_a[:, od] = 2.0 * ga[:, od].unsqueeze(-1) * ra
-                d_u[:, od] = ga[:, od] * qwb[:, od]
-                d_b[:, od] = 2.0 * gb[:, od].unsqueeze(-1) * rb[..., :-1]
-                d_v[:, od] = gb[:, od] * rb[..., -1]
-                if qtwa is not None:
-                    qtwa[:, od] = rb[..., -1]
+                qo = q if m == s0 else q[:, m - s0 :]
+                wa_o, wb_o = (wa, wb) if whole else (wa[od], wb[od])
+                a_o, bm_o = (a, bm) if whole else (a[:, od], bm[:, od])
+                ga_o, gb_o, qwb_o = (ga, gb, qwb) if whole else (ga[:, od], gb[:, od], qwb[:, od])
+                ra = torch.matmul(qo, wb_o.unsqueeze(-1) * bm_o)  # [B, k, n, D]
+                wa_col = wa_o.unsqueeze(-1)
+                rb = torch.matmul(qo.mT, torch.cat([wa_col * a_o, wa_col.expand(b, -1, -1, -1)], -1))
+                parts["a"].append(2.0 * ga_o.unsqueeze(-1) * ra)
+                parts["u"].append(ga_o * qwb_o)
+                parts["b"].append(2.0 * gb_o.unsqueeze(-1) * rb[..., :-1])
+                parts["v"].append(gb_o * rb[..., -1])
+                if want_wb:
+                    parts["qtwa"].append(rb[..., -1])
+        d_u, d_v, d_a, d_b = (_cat(parts[k], 1) for k in ("u", "v", "a", "b"))
         d_wa = (g1 * qwb).sum(0) if ctx.needs_input_grad[4] else None
-        d_wb = (g1 * qtwa).sum(0) if qtwa is not None else None
+        d_wb = (g1 * _cat(parts["qtwa"], 1)).sum(0) if want_wb else None
         return d_u, d_v, d_a, d_b, d_wa, d_wb, None
+
+
+def _cat(parts: list[torch.Tensor], dim: int) -> torch.Tensor:
+    return parts[0] if len(parts) == 1 else torch.cat(parts, dim)
 
 
 @dataclass

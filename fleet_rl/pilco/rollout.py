@@ -112,8 +112,19 @@ def augment_state(s: torch.Tensor, angles: tuple[int, ...]) -> torch.Tensor:
     return torch.cat(parts, -1)
 
 
+def _index(idx):
+    """A contiguous ascending list of dims as a ``slice`` (a view, cheaper to differentiate); else the list."""
+    idx = list(idx)
+    if idx and idx == list(range(idx[0], idx[0] + len(idx))):
+        return slice(idx[0], idx[0] + len(idx))
+    return idx
+
+
 class _Joint:
-    """Growing joint Gaussian ``N(mean [B, N], cov [B, N, N])`` over derived variables."""
+    """Growing joint Gaussian ``N(mean [B, N], cov [B, N, N])`` over derived variables.
+
+    Dims are given as lists of indices or slices (:func:`_index`).
+    """
 
     def __init__(self, mean: torch.Tensor, cov: torch.Tensor):
         self.mean, self.cov = mean, cov
@@ -135,7 +146,7 @@ def _augment(spec: TaskSpec, mean, cov) -> _Joint:
     joint = _Joint(mean, cov)
     for a in spec.angles:
         m, s, v = trig_moments(mean, cov, a)  # uses the state marginal only
-        joint.append(list(range(spec.state_dim)), m, s, v)
+        joint.append(slice(0, spec.state_dim), m, s, v)
     return joint
 
 
@@ -181,9 +192,9 @@ def rollout(
         raise ValueError(f"horizon must be >= 1, got {horizon}")
     mean = (spec.start_mean if start_mean is None else start_mean).reshape(-1, spec.state_dim)
     cov = (spec.start_cov if start_cov is None else start_cov).reshape(-1, spec.state_dim, spec.state_dim)
-    s_idx = list(range(spec.state_dim))
+    s_idx = slice(0, spec.state_dim)
     gp_idx = list(spec.gp_inputs)
-    pol_idx = list(spec.policy_inputs)
+    pol_idx = _index(spec.policy_inputs)
     gp = prepare(gp)
     pol_prep = policy.prepared() if hasattr(policy, "prepared") else None
     means, covs, rewards = [mean], [cov], []
@@ -202,7 +213,7 @@ def rollout(
             raise _failure(t, mean, cov, "policy input", err) from None
         joint.append(pol_idx, um, us, uv)
         u_idx = list(range(joint.mean.shape[-1] - um.shape[-1], joint.mean.shape[-1]))
-        x_idx = gp_idx + u_idx
+        x_idx = _index(gp_idx + u_idx)
         xm, xs = joint.marginal(x_idx)
         try:
             dm, ds, dv = moment_match(gp, xm, xs)
