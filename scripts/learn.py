@@ -39,7 +39,12 @@ def main(argv=None) -> None:
     parser.add_argument(
         "--restarts", type=int, default=0, help="fresh policies tried when the search ends on a plateau"
     )
-    parser.add_argument("--out", type=Path, default=Path("results"))
+    parser.add_argument("--num-basis", type=int, default=10, help="RBF policy basis functions (the paper: 10)")
+    parser.add_argument("--squash", choices=["sin", "gsat"], default="sin")
+    parser.add_argument("--policy-form", choices=["weights", "pseudo"], default="weights")
+    parser.add_argument(
+        "--out", type=Path, default=Path("results"), help="one directory per setting: finished seeds there are kept"
+    )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     torch.set_num_threads(args.threads)
@@ -52,7 +57,17 @@ def main(argv=None) -> None:
             continue
         env = gym.make(ENV_IDS[args.env])
         t0 = time.perf_counter()
-        rows = pilco(env, spec, episodes=args.episodes, iterations=iterations, seed=seed, restarts=args.restarts)
+        rows = pilco(
+            env,
+            spec,
+            episodes=args.episodes,
+            iterations=iterations,
+            seed=seed,
+            restarts=args.restarts,
+            num_basis=args.num_basis,
+            squash=args.squash,
+            policy_form=args.policy_form,
+        )
         wall = time.perf_counter() - t0
         frame = pd.DataFrame(
             [

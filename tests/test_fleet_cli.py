@@ -54,7 +54,7 @@ def _chains(tmp: Path) -> dict[str, list[tuple[str, list[str]]]]:
         ],
         "others": [
             ("upper_bound", upper) if upper else run("upper_bound", "+experiment=upper_bound", *TINY),
-            run("naive", "+experiment=naive", *TINY),
+            run("naive", "+experiment=naive", *TINY, "policy.form=pseudo", "policy.squash=gsat"),
             run("target_only", "+experiment=target_only", *TINY),
         ],
         "bad": [

@@ -147,3 +147,10 @@ def test_collect_finished_only_leaves_out_running_runs(tmp_path):
     assert ((every["experiment"] == "naive") & (every["seed"] == 1)).any()
     assert not ((done["experiment"] == "naive") & (done["seed"] == 1)).any()
     assert len(every) - len(done) == 4 * 2  # that run's 4 episodes of 2 agents
+
+
+def test_config_couplings_are_the_models():
+    from fleet_rl.fleet.config import Coupling
+    from fleet_rl.models.dependent_gp import COUPLINGS
+
+    assert [c.value for c in Coupling] == list(COUPLINGS)

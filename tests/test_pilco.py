@@ -120,10 +120,11 @@ def _toy_gp(spec, n=25, seed=0):
     )
 
 
-def test_rollout_gradcheck_wrt_policy_parameters():
+@pytest.mark.parametrize("form", ["weights", "pseudo"])
+def test_rollout_gradcheck_wrt_policy_parameters(form):
     spec = TaskSpec.pendulum()
     gp = _toy_gp(spec, n=8)
-    pol = RBFPolicy(3, 1, u_max=2.5, num_basis=3, generator=torch.Generator().manual_seed(0))
+    pol = RBFPolicy(3, 1, u_max=2.5, num_basis=3, generator=torch.Generator().manual_seed(0), form=form)
     names = [k for k, _ in pol.named_parameters()]
 
     def f(*params):
@@ -230,3 +231,31 @@ def test_pilco_loop_and_plateau_restarts():
     assert [r.episode for r in plain] == [0, 1] and plain[1].n_train == 5
     assert plain[0].ret == restarted[0].ret  # same random episode
     assert restarted[1].predicted_return >= plain[1].predicted_return
+
+
+def test_pseudo_target_policy_is_the_rbf_network_with_solved_weights():
+    """pilco-matlab's congp form: the same function as the weights form with w = σ_f² (K + σ_n² I)⁻¹ t."""
+    g = torch.Generator().manual_seed(7)
+    pseudo = RBFPolicy(3, 1, u_max=2.5, num_basis=6, generator=g, form="pseudo")
+    with torch.no_grad():
+        pseudo.log_signal_std.fill_(0.3)
+        pseudo.log_noise_std.fill_(-1.0)
+        pseudo.log_lengthscales.copy_(torch.tensor([0.2, -0.3, 0.1]))
+    plain = RBFPolicy(3, 1, u_max=2.5, num_basis=6, centres=pseudo.centres.detach())
+    sf2, beta = pseudo._amplitude_and_weights()
+    with torch.no_grad():
+        plain.log_lengthscales.copy_(pseudo.log_lengthscales)
+        plain.weights.copy_(sf2 * beta)
+    mean, cov = _gauss(3, 5)
+    xs = _samples(mean, cov, n=1000)
+    with torch.no_grad():
+        torch.testing.assert_close(pseudo(xs), plain(xs), rtol=1e-12, atol=1e-12)
+        for a, b in zip(pseudo.moments(mean[None], cov[None]), plain.moments(mean[None], cov[None]), strict=True):
+            torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+    # the pseudo-targets and hyperparameters are all differentiable through a rollout
+    spec = TaskSpec.pendulum()
+    expected_return(pseudo, _toy_gp(spec, n=8), spec, horizon=3).backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in pseudo.parameters())
+    assert {n for n, _ in pseudo.named_parameters()} >= {"log_signal_std", "log_noise_std", "weights"}
+    with pytest.raises(ValueError, match="form"):
+        RBFPolicy(3, form="targets")

@@ -64,6 +64,11 @@ class Coupling(str, Enum):
     independent = "independent"
 
 
+class PolicyForm(str, Enum):
+    weights = "weights"
+    pseudo = "pseudo"
+
+
 class Method(str, Enum):
     lbfgs = "lbfgs"
     adam = "adam"
@@ -119,6 +124,7 @@ class PolicyConfig:
     _target_: str = "fleet_rl.pilco.loop.make_policy"
     num_basis: int = 10
     squash: Squash = Squash.sin
+    form: PolicyForm = PolicyForm.weights
 
 
 @dataclass

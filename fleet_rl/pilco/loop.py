@@ -72,12 +72,26 @@ def transitions(episodes: list[Episode], spec: TaskSpec) -> tuple[torch.Tensor, 
     return torch.cat(xs), torch.cat(ys)
 
 
-def make_policy(spec: TaskSpec, num_basis: int, generator: torch.Generator, squash: str = "sin") -> RBFPolicy:
-    """An RBF policy with centres drawn from the start distribution's augmented state (as PILCO)."""
+def make_policy(
+    spec: TaskSpec, num_basis: int, generator: torch.Generator, squash: str = "sin", form: str = "weights"
+) -> RBFPolicy:
+    """An RBF policy with centres drawn from the start distribution's augmented state (as PILCO).
+
+    ``squash`` and ``form`` are :class:`~fleet_rl.pilco.policy.RBFPolicy`'s.
+    """
     chol = torch.linalg.cholesky(spec.start_cov)
     s = spec.start_mean + torch.randn(num_basis, spec.state_dim, generator=generator, dtype=torch.float64) @ chol.T
     centres = augment_state(s, spec.angles)[:, list(spec.policy_inputs)]
-    return RBFPolicy(len(spec.policy_inputs), 1, spec.u_max, num_basis, squash, centres, generator)
+    return RBFPolicy(
+        len(spec.policy_inputs),
+        1,
+        spec.u_max,
+        num_basis,
+        str(getattr(squash, "value", squash)),
+        centres,
+        generator,
+        str(getattr(form, "value", form)),
+    )
 
 
 @dataclass
@@ -105,6 +119,8 @@ def pilco(
     progress: bool | None = None,
     restarts: int = 0,
     plateau: float = 0.01,
+    squash: str = "sin",
+    policy_form: str = "weights",
 ) -> list[EpisodeResult]:
     """Target-only PILCO: one random episode, then ``episodes`` learned ones.
 
@@ -112,6 +128,7 @@ def pilco(
         restarts: when the policy search ends with an expected return below ``plateau`` (a flat
             region of the saturating reward, where the gradient vanishes), optimise up to this many
             freshly initialised policies as well and keep the best (0: never).
+        squash, policy_form: the policy's squashing and parametrisation (:func:`make_policy`).
 
     Returns:
         ``episodes + 1`` :class:`EpisodeResult` rows with the real and predicted returns.
@@ -120,7 +137,7 @@ def pilco(
     gen = torch.Generator().manual_seed(seed)
     data = [run_episode(env, spec, horizon, None, rng, seed)]
     results = [EpisodeResult(0, data[0].ret, None, 0, extra={"held": data[0].held()})]
-    policy = make_policy(spec, num_basis, gen)
+    policy = make_policy(spec, num_basis, gen, squash, policy_form)
     for k in range(1, episodes + 1):
         x, y = transitions(data, spec)
         t0 = time.perf_counter()
@@ -134,7 +151,7 @@ def pilco(
             terms,
             spec,
             horizon,
-            lambda: make_policy(spec, num_basis, gen),
+            lambda: make_policy(spec, num_basis, gen, squash, policy_form),
             restarts,
             plateau,
             iterations=iterations,

@@ -8,18 +8,27 @@
 (the paper's ``θ_p = [w, μ, Λ]``, ``N = 10``). Its moments under a Gaussian ``s`` are the GP mean
 formulas of :mod:`fleet_rl.models.moments` without noise terms, then the sine squashing.
 
+``form="pseudo"`` is pilco-matlab's ``congp`` parametrisation of the same function: the parameters
+are pseudo-targets ``t [N, U]`` at the centres and GP hyperparameters ``(Λ, σ_f, σ_n)``, and
+``w = σ_f^2 (K + σ_n^2 I)^{-1} t`` with ``K_ij = σ_f^2 exp(-½ (μ_i - μ_j)^T Λ^{-1} (μ_i - μ_j))``.
+It is the same family of policies with a different parametrisation (and so different gradients).
+
 References:
     M. P. Deisenroth and C. E. Rasmussen. PILCO. ICML 2011, §3 (policy representation).
 """
 
 from __future__ import annotations
 
+import math
+
 import torch
 
-from fleet_rl.models.moments import PredictiveTerms, moment_match, prepare
+from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms, moment_match, prepare
 from fleet_rl.pilco.transforms import squash_moments
 
-__all__ = ["RBFPolicy"]
+__all__ = ["RBFPolicy", "FORMS"]
+
+FORMS = ("weights", "pseudo")
 
 
 class RBFPolicy(torch.nn.Module):
@@ -31,6 +40,8 @@ class RBFPolicy(torch.nn.Module):
         u_max: action bound(s).
         num_basis: ``N`` basis functions (10 as in the paper).
         squash: ``"sin"`` or ``"gsat"`` (pilco-matlab's).
+        form: ``"weights"`` (the weights ``w`` are parameters) or ``"pseudo"`` (pilco-matlab's
+            pseudo-targets and GP hyperparameters, initialised at ``σ_f = 1``, ``σ_n = 0.01``).
         centres: optional ``[N, D_p]`` initial centres (PILCO draws them from the start
             distribution); default standard normal draws from ``generator``.
         generator: seeds the initial centres and the small initial weights ``N(0, 0.1^2)``.
@@ -48,39 +59,64 @@ class RBFPolicy(torch.nn.Module):
         squash: str = "sin",
         centres: torch.Tensor | None = None,
         generator: torch.Generator | None = None,
+        form: str = "weights",
     ):
         super().__init__()
         if num_basis < 1 or input_dim < 1 or action_dim < 1:
             raise ValueError("input_dim, action_dim and num_basis must be >= 1")
         if squash not in ("sin", "gsat"):
             raise ValueError(f"squash must be 'sin' or 'gsat', got {squash!r}")
+        if form not in FORMS:
+            raise ValueError(f"form must be one of {FORMS}, got {form!r}")
         if centres is None:
             centres = torch.randn(num_basis, input_dim, generator=generator, dtype=torch.float64)
         centres = torch.as_tensor(centres, dtype=torch.float64)
         if centres.shape != (num_basis, input_dim):
             raise ValueError(f"centres must be [{num_basis}, {input_dim}], got {tuple(centres.shape)}")
         self.squash = squash
+        self.form = form
         self.register_buffer("u_max", torch.as_tensor(u_max, dtype=torch.float64).expand(action_dim).clone())
         self.centres = torch.nn.Parameter(centres.clone())
         self.weights = torch.nn.Parameter(
             0.1 * torch.randn(num_basis, action_dim, generator=generator, dtype=torch.float64)
         )
         self.log_lengthscales = torch.nn.Parameter(torch.zeros(input_dim, dtype=torch.float64))
+        if form == "pseudo":
+            self.log_signal_std = torch.nn.Parameter(torch.zeros((), dtype=torch.float64))
+            self.log_noise_std = torch.nn.Parameter(torch.tensor(math.log(0.01), dtype=torch.float64))
 
     @property
     def action_dim(self) -> int:
         return self.weights.shape[1]
 
+    def _amplitude_and_weights(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(σ_f^2 [], β [N, U])`` with the network output ``σ_f^2 Σ_i β_i exp(...)``."""
+        if self.form == "weights":
+            return torch.ones((), dtype=torch.float64), self.weights
+        sf2 = torch.exp(2 * self.log_signal_std)
+        ls = torch.exp(self.log_lengthscales)
+        diff = (self.centres.unsqueeze(-2) - self.centres) / ls
+        k = sf2 * torch.exp(-0.5 * (diff**2).sum(-1))
+        k = k + torch.exp(2 * self.log_noise_std) * torch.eye(k.shape[0], dtype=k.dtype)
+        chol, info = torch.linalg.cholesky_ex(k)
+        if bool(info != 0):
+            raise MomentMatchingError("the policy's pseudo-input kernel matrix is not positive definite")
+        return sf2, torch.cholesky_solve(self.weights, chol)
+
     def _terms(self) -> PredictiveTerms:
         u = self.action_dim
         ls = torch.exp(self.log_lengthscales).expand(u, -1)
-        return PredictiveTerms(self.centres, self.weights.T, ls, torch.ones(u, dtype=torch.float64))
+        sf2, beta = self._amplitude_and_weights()
+        return PredictiveTerms(self.centres, beta.T, ls, sf2.expand(u))
 
     def unsquashed(self, s: torch.Tensor) -> torch.Tensor:
         """``[B, D_p] -> [B, U]`` RBF network output before squashing."""
         ls = torch.exp(self.log_lengthscales)
         r2 = (((s.unsqueeze(-2) - self.centres) / ls) ** 2).sum(-1)  # [B, N]
-        return torch.exp(-0.5 * r2) @ self.weights
+        sf2, beta = self._amplitude_and_weights()
+        if self.form == "weights":
+            return torch.exp(-0.5 * r2) @ beta
+        return sf2 * (torch.exp(-0.5 * r2) @ beta)
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:
         """Deterministic action ``[B, U]`` for policy inputs ``[B, D_p]``."""
