@@ -154,3 +154,15 @@ def test_config_couplings_are_the_models():
     from fleet_rl.models.dependent_gp import COUPLINGS
 
     assert [c.value for c in Coupling] == list(COUPLINGS)
+
+
+def test_keys_added_at_their_old_behaviour_keep_the_config_hash():
+    """Run directories written before ``policy.form`` existed still resume (and ``pseudo`` does not)."""
+    from omegaconf import OmegaConf
+
+    from fleet_rl.fleet.checkpoint import config_hash
+
+    old = OmegaConf.create({"seed": 0, "policy": {"num_basis": 10, "squash": "sin"}})
+    new = OmegaConf.merge(old, {"policy": {"form": "weights"}})
+    assert config_hash(new) == config_hash(old)
+    assert config_hash(OmegaConf.merge(old, {"policy": {"form": "pseudo"}})) != config_hash(old)

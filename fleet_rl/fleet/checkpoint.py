@@ -40,6 +40,10 @@ _FIELDS = ("states", "actions", "rewards")
 # keys that do not change the results (how long to run, how to show progress, where the cache is)
 _NOT_RESULTS = ("stop_after_episode", "progress", "cache_dir")
 
+# keys added after runs were committed, at the value that reproduces the earlier behaviour: at that
+# value they are left out of the hash, so that the earlier run directories still resume
+_ADDED_DEFAULTS = {("policy", "form"): "weights"}
+
 
 def stable_hash(obj) -> str:
     """sha256 of the canonical JSON of ``obj``."""
@@ -52,6 +56,9 @@ def config_hash(cfg: DictConfig) -> str:
     for k in _NOT_RESULTS:
         c.pop(k, None)
     c = OmegaConf.to_container(OmegaConf.create(c), resolve=True)
+    for (group, key), value in _ADDED_DEFAULTS.items():
+        if isinstance(c.get(group), dict) and c[group].get(key) == value:
+            del c[group][key]
     return stable_hash({"format": FORMAT, "config": c})
 
 
