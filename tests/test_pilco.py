@@ -138,6 +138,19 @@ def test_rollout_gradcheck_wrt_policy_parameters(form):
     assert torch.autograd.gradcheck(f, params)
 
 
+def test_rollout_recompute_gives_the_same_values_and_gradients():
+    spec = TaskSpec.cartpole()
+    gp = _toy_gp(spec, n=12)
+    out = []
+    for recompute in (False, True):
+        pol = RBFPolicy(5, 1, u_max=10.0, num_basis=4, generator=torch.Generator().manual_seed(2))
+        r, m, c = rollout(pol, gp, spec, horizon=5, recompute=recompute)
+        r.sum().backward()
+        out.append([r, m, c] + [p.grad for p in pol.parameters()])
+    for x, y in zip(*out, strict=True):
+        assert torch.equal(x, y)
+
+
 def test_rollout_shapes_and_psd():
     spec = TaskSpec.cartpole()
     pol = RBFPolicy(5, 1, u_max=10.0, generator=torch.Generator().manual_seed(1))

@@ -19,12 +19,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import torch
+import torch.utils.checkpoint
 
 from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms, moment_match, prepare
 from fleet_rl.pilco.reward import DEFAULT_WIDTH, REWARD_FORMS, expected_saturating_reward, upright_state
 from fleet_rl.pilco.transforms import trig_moments
 
-__all__ = ["TaskSpec", "rollout", "augment_state", "RolloutError"]
+__all__ = ["TaskSpec", "rollout", "augment_state", "RolloutError", "RECOMPUTE_N"]
+
+RECOMPUTE_N = 1000  # from this many GP points on, rollouts recompute each step in the backward pass
 
 
 class RolloutError(MomentMatchingError):
@@ -171,6 +174,7 @@ def rollout(
     horizon: int,
     start_mean: torch.Tensor | None = None,
     start_cov: torch.Tensor | None = None,
+    recompute: bool | None = None,
 ):
     """Propagate the start distribution for ``horizon`` steps and return the expected rewards.
 
@@ -180,6 +184,11 @@ def rollout(
         spec: the task.
         horizon: ``H`` steps.
         start_mean, start_cov: ``[B, S]``, ``[B, S, S]`` (default: the spec's, ``B = 1``).
+        recompute: keep only each step's inputs for the backward pass and recompute the step's
+            intermediates there (``torch.utils.checkpoint``): memory ``O(n P D)`` for the
+            ``[P, n, D]`` tensors of one step instead of ``O(H n P D)``, for about one more
+            forward pass. Default: when the GP has at least ``RECOMPUTE_N`` points (the exact path
+            at large ``n``). The results are the same either way.
 
     Returns:
         ``(rewards [B, H], means [B, H + 1, S], covs [B, H + 1, S, S])``; ``rewards[:, t]`` is
@@ -198,15 +207,17 @@ def rollout(
     gp = prepare(gp)
     pol_prep = policy.prepared() if hasattr(policy, "prepared") else None
     means, covs, rewards = [mean], [cov], []
-    for t in range(horizon + 1):
+
+    def step(t: int, mean: torch.Tensor, cov: torch.Tensor):
+        """``(E[R(s_t)] or None at t = 0, mean and cov of s_{t+1} or None at t = H)``."""
         joint = _augment(spec, mean, cov)
+        r = None
         if t > 0:
             pm = joint.mean @ spec.tip.T
             pc = spec.tip @ joint.cov @ spec.tip.T
             r = expected_saturating_reward(pm, pc, spec.target, spec.reward_width)
-            rewards.append(r)
         if t == horizon:
-            break
+            return r, None, None
         try:
             um, us, uv = policy.moments(*joint.marginal(pol_idx), pol_prep)
         except MomentMatchingError as err:
@@ -220,9 +231,20 @@ def rollout(
         except MomentMatchingError as err:
             raise _failure(t, mean, cov, "GP input", err) from None
         cross = joint.cov[:, s_idx][:, :, x_idx] @ dv  # Cov[s, Δ]  [B, S, E]
-        mean = mean + dm
         cov = cov + ds + cross + cross.mT
-        cov = 0.5 * (cov + cov.mT)
+        return r, mean + dm, 0.5 * (cov + cov.mT)
+
+    if recompute is None:
+        recompute = gp.terms.inputs.shape[0] >= RECOMPUTE_N
+    for t in range(horizon + 1):
+        if recompute and torch.is_grad_enabled() and t < horizon:
+            r, mean, cov = torch.utils.checkpoint.checkpoint(step, t, mean, cov, use_reentrant=False)
+        else:
+            r, mean, cov = step(t, mean, cov)
+        if r is not None:
+            rewards.append(r)
+        if t == horizon:
+            break
         means.append(mean)
         covs.append(cov)
     rewards, means, covs = torch.stack(rewards, -1), torch.stack(means, 1), torch.stack(covs, 1)
