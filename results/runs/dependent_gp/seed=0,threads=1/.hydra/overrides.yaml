@@ -1,0 +1,3 @@
+- seed=0
+- +experiment=dependent_gp
+- threads=1

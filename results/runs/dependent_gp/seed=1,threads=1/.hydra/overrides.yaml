@@ -1,0 +1,3 @@
+- seed=1
+- +experiment=dependent_gp
+- threads=1

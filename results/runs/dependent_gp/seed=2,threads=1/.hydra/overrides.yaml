@@ -1,0 +1,3 @@
+- seed=2
+- +experiment=dependent_gp
+- threads=1

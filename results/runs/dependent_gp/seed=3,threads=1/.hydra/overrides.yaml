@@ -1,0 +1,3 @@
+- seed=3
+- +experiment=dependent_gp
+- threads=1

@@ -1,0 +1,3 @@
+- seed=4
+- +experiment=dependent_gp
+- threads=1

@@ -1,0 +1,3 @@
+- seed=5
+- +experiment=dependent_gp
+- threads=1

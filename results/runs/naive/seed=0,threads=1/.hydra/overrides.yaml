@@ -1,0 +1,3 @@
+- seed=0
+- +experiment=naive
+- threads=1

@@ -1,0 +1,3 @@
+- seed=1
+- +experiment=naive
+- threads=1

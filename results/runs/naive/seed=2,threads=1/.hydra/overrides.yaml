@@ -1,0 +1,3 @@
+- seed=2
+- +experiment=naive
+- threads=1

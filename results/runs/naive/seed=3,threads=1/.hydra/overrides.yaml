@@ -1,0 +1,3 @@
+- seed=3
+- +experiment=naive
+- threads=1

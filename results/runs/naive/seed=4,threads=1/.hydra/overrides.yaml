@@ -1,0 +1,3 @@
+- seed=4
+- +experiment=naive
+- threads=1

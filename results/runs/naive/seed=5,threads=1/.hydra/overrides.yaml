@@ -1,0 +1,3 @@
+- seed=5
+- +experiment=naive
+- threads=1

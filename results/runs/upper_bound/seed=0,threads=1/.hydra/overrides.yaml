@@ -1,0 +1,3 @@
+- seed=0
+- +experiment=upper_bound
+- threads=1

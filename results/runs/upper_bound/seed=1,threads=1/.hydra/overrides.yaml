@@ -1,0 +1,3 @@
+- seed=1
+- +experiment=upper_bound
+- threads=1

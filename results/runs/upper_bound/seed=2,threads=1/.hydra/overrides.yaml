@@ -1,0 +1,3 @@
+- seed=2
+- +experiment=upper_bound
+- threads=1

@@ -1,0 +1,3 @@
+- seed=3
+- +experiment=upper_bound
+- threads=1

@@ -1,0 +1,3 @@
+- seed=4
+- +experiment=upper_bound
+- threads=1

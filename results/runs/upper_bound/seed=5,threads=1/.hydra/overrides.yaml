@@ -1,0 +1,3 @@
+- seed=5
+- +experiment=upper_bound
+- threads=1

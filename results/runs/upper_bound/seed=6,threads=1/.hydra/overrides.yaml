@@ -1,0 +1,3 @@
+- seed=6
+- +experiment=upper_bound
+- threads=1
