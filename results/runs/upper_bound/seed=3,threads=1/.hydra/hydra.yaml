@@ -2,7 +2,7 @@ hydra:
   run:
     dir: outputs/runs/${experiment.name}/${hydra.job.override_dirname}
   sweep:
-    dir: outputs/multirun
+    dir: results/runs
     subdir: ${experiment.name}/${hydra.job.override_dirname}
   launcher:
     _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
@@ -123,6 +123,7 @@ hydra:
     hydra:
     - hydra/launcher=joblib
     - hydra.launcher.n_jobs=2
+    - hydra.sweep.dir=results/runs
     - hydra.mode=MULTIRUN
     task:
     - seed=3
@@ -150,18 +151,18 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/sweep
+    cwd: /work/main
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/sweep/conf
+    - path: /work/main/conf
       schema: file
       provider: main
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/sweep/outputs/multirun/upper_bound/seed=3,threads=1
+    output_dir: /work/main/results/runs/upper_bound/seed=3,threads=1
     choices:
       experiment: upper_bound
       optim: lbfgs

@@ -24,6 +24,7 @@ policy:
   _target_: fleet_rl.pilco.loop.make_policy
   num_basis: 10
   squash: sin
+  form: weights
 optim:
   method: lbfgs
   iterations: 75

@@ -1,0 +1,3 @@
+- seed=6
+- +experiment=dependent_gp
+- threads=1

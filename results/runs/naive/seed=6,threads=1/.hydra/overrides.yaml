@@ -1,0 +1,3 @@
+- seed=6
+- +experiment=naive
+- threads=1
