@@ -114,11 +114,6 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def _imports_only() -> float:
-    """Peak resident memory (MB) of a process that only imported the libraries."""
-    return _peak_rss_mb()
-
-
 def _moments_at(n: int, threads: int, horizon: int, repeats: int) -> list[str]:
     """Time moment matching and a rollout's forward+backward at ``n`` training points (one process)."""
     from fleet_rl.models.moments import moment_match, prepare
@@ -179,7 +174,7 @@ def bench_moments(args) -> None:
         f"{args.threads} threads, best of {args.repeats}"
     )
     with ProcessPoolExecutor(1, mp_context=spawn) as pool:
-        print(f"  peak RSS of a process that only imported the libraries: {pool.submit(_imports_only).result():.0f} MB")
+        print(f"  peak RSS of a process that only imported the libraries: {pool.submit(_peak_rss_mb).result():.0f} MB")
     for n in args.n:
         with ProcessPoolExecutor(1, mp_context=spawn) as pool:  # a fresh process per n
             for line in pool.submit(_moments_at, n, args.threads, args.horizon, args.repeats).result():

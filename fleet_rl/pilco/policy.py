@@ -114,9 +114,7 @@ class RBFPolicy(torch.nn.Module):
         ls = torch.exp(self.log_lengthscales)
         r2 = (((s.unsqueeze(-2) - self.centres) / ls) ** 2).sum(-1)  # [B, N]
         sf2, beta = self._amplitude_and_weights()
-        if self.form == "weights":
-            return torch.exp(-0.5 * r2) @ beta
-        return sf2 * (torch.exp(-0.5 * r2) @ beta)
+        return sf2 * (torch.exp(-0.5 * r2) @ beta)  # sf2 = 1 exactly for the weights form
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:
         """Deterministic action ``[B, U]`` for policy inputs ``[B, D_p]``."""
