@@ -4,7 +4,9 @@ python scripts/bench.py fit        # dependent-GP fit: 5 agents, 4 outputs, 1,50
 python scripts/bench.py moments    # moment matching and rollouts, n in {100, 400, 1600}, vs TorchRL
 
 Each n of ``moments`` runs in a fresh process, so the peak memory it prints belongs to that n alone
-(the resident set of the process, libraries included; the imports alone are printed first).
+(the resident set of the process, libraries included; the imports alone are printed first), and
+each n runs twice by default: with the heap setting the entry points use
+(:func:`fleet_rl._malloc.keep_freed_memory`) and with glibc's default (``--allocator``).
 """
 
 from __future__ import annotations
@@ -19,6 +21,9 @@ from fleet_rl.models.simulate import sample_icm
 
 
 def bench_fit(args) -> None:
+    from fleet_rl._malloc import keep_freed_memory
+
+    keep_freed_memory()
     torch.set_num_threads(args.threads)
     a = 5
     g = torch.Generator().manual_seed(0)
@@ -114,9 +119,17 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
-def _moments_at(n: int, threads: int, horizon: int, repeats: int) -> list[str]:
-    """Time moment matching and a rollout's forward+backward at ``n`` training points (one process)."""
+def _moments_at(n: int, threads: int, horizon: int, repeats: int, allocator: str) -> list[str]:
+    """Time moment matching and a rollout's forward+backward at ``n`` training points (one process).
+
+    ``allocator="keep"`` applies :func:`fleet_rl._malloc.keep_freed_memory` first, as the entry
+    points do; ``"default"`` leaves glibc's defaults.
+    """
+    from fleet_rl._malloc import keep_freed_memory
     from fleet_rl.models.moments import moment_match, prepare
+
+    if allocator == "keep":
+        keep_freed_memory()
     from fleet_rl.pilco.policy import RBFPolicy
     from fleet_rl.pilco.rollout import TaskSpec, rollout
 
@@ -156,7 +169,7 @@ def _moments_at(n: int, threads: int, horizon: int, repeats: int) -> list[str]:
         fb = _timed(fwd_bwd, max(1, repeats // 2))
         size = f"M={terms.terms.inputs.shape[0]}" if sparse else "full"
         lines.append(
-            f"  n={n:5d} {label:6s} ({size}): moment matching forward {fwd * 1e3:7.2f} ms/step; "
+            f"  n={n:5d} {label:6s} ({size}, {allocator} allocator): moment matching forward {fwd * 1e3:7.2f} ms/step; "
             f"rollout forward+backward {fb / h * 1e3:7.2f} ms/step ({h} steps); "
             f"peak RSS of this process {_peak_rss_mb():.0f} MB"
         )
@@ -175,10 +188,13 @@ def bench_moments(args) -> None:
     )
     with ProcessPoolExecutor(1, mp_context=spawn) as pool:
         print(f"  peak RSS of a process that only imported the libraries: {pool.submit(_peak_rss_mb).result():.0f} MB")
+    allocators = ["keep", "default"] if args.allocator == "both" else [args.allocator]
     for n in args.n:
-        with ProcessPoolExecutor(1, mp_context=spawn) as pool:  # a fresh process per n
-            for line in pool.submit(_moments_at, n, args.threads, args.horizon, args.repeats).result():
-                print(line, flush=True)
+        for allocator in allocators:
+            with ProcessPoolExecutor(1, mp_context=spawn) as pool:  # a fresh process per n and allocator
+                job = pool.submit(_moments_at, n, args.threads, args.horizon, args.repeats, allocator)
+                for line in job.result():
+                    print(line, flush=True)
     print(
         "TorchRL GPWorldModel.uncertain_forward vs ours "
         "(4 outputs, 5 inputs, C all-ones, same data and hyperparameters):"
@@ -211,6 +227,12 @@ def main(argv=None) -> None:
     p.add_argument("--n", type=int, nargs="+", default=[100, 400, 1600])
     p.add_argument("--horizon", type=int, default=40)
     p.add_argument("--torchrl-max-n", type=int, default=800)
+    p.add_argument(
+        "--allocator",
+        choices=["keep", "default", "both"],
+        default="both",
+        help="glibc heap setting: keep freed memory mapped (what the entry points use), glibc's default, or both",
+    )
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--threads", type=int, default=2)
     p.set_defaults(func=bench_moments)

@@ -24,6 +24,7 @@ import torch
 from scipy import stats
 
 import fleet_rl  # noqa: F401  (registers the environments)
+from fleet_rl._malloc import keep_freed_memory
 from fleet_rl.envs.fleet import ENV_IDS
 from fleet_rl.pilco.loop import pilco
 from fleet_rl.pilco.rollout import TaskSpec
@@ -47,6 +48,7 @@ def main(argv=None) -> None:
     )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
+    keep_freed_memory()
     torch.set_num_threads(args.threads)
     iterations = args.iterations or (75 if args.env == "pendulum" else 150)
     spec = TaskSpec.pendulum() if args.env == "pendulum" else TaskSpec.cartpole()

@@ -5,6 +5,7 @@ import torch
 from conftest import icm_data
 
 from fleet_rl import DependentGP
+from fleet_rl.models.exact_mll import CholeskyError
 
 
 @pytest.mark.parametrize("rho", [0.0, 0.5, 0.9])
@@ -101,8 +102,31 @@ def test_cholesky_failure_names_output():
     m = DependentGP(2, max_jitter_tries=0).set_data(x, y, t)
     k = torch.eye(20).repeat(2, 1, 1)
     k[1] = -k[1]
-    with pytest.raises(RuntimeError, match="output 1"):
+    with pytest.raises(CholeskyError, match="output 1"):
         m._cholesky(k)
+
+
+def test_fit_keeps_best_point_when_a_trial_point_breaks_the_cholesky(monkeypatch):
+    """A line-search trial point whose kernel matrix fails (e.g. overflowing hyperparameters) ends the fit
+    at the best point evaluated so far instead of raising; a failure at the very first point raises."""
+    x, y, t = icm_data(0.5, n=20, outputs=2)
+    calls = {"n": 0}
+    mll = DependentGP.marginal_log_likelihood
+
+    def failing(self, fail_at):
+        calls["n"] += 1
+        if calls["n"] == fail_at:
+            raise CholeskyError("Cholesky of the kernel matrix of output 0 failed")
+        return mll(self)
+
+    monkeypatch.setattr(DependentGP, "marginal_log_likelihood", lambda self: failing(self, 4))
+    m = DependentGP(2).fit(x, y, t)
+    assert calls["n"] == 4
+    assert torch.isfinite(m.lengthscales).all() and torch.isfinite(m.correlation).all()
+    calls["n"] = 0
+    monkeypatch.setattr(DependentGP, "marginal_log_likelihood", lambda self: failing(self, 1))
+    with pytest.raises(CholeskyError):
+        DependentGP(2).fit(x, y, t)
 
 
 @pytest.mark.parametrize(

@@ -26,6 +26,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
+from fleet_rl._malloc import keep_freed_memory
 from fleet_rl.fleet.agents import FleetEnv
 from fleet_rl.fleet.checkpoint import CHECKPOINT, FORMAT, config_hash, load_state, save_state
 from fleet_rl.fleet.config import EXPERIMENTS, Config, DataSharing, Policies
@@ -197,6 +198,7 @@ def run_experiment(cfg: DictConfig, out_dir: str | Path) -> Path:
         log.info("%s seed=%d: already finished; results in %s", plan.name, cfg.seed, csv_path)
         plan.close()
         return csv_path
+    keep_freed_memory()  # glibc: reuse freed [n, n] blocks instead of faulting pages in again
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     if state["rows"]:

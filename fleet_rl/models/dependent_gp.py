@@ -31,7 +31,7 @@ from gpytorch.kernels import RBFKernel, ScaleKernel
 
 from fleet_rl._checks import as_float64
 from fleet_rl.kernels import SphericalCoregionalizationKernel
-from fleet_rl.models.exact_mll import exact_mll, robust_cholesky, se_ard
+from fleet_rl.models.exact_mll import CholeskyError, exact_mll, robust_cholesky, se_ard
 from fleet_rl.models.moments import PredictiveTerms, moment_match
 
 __all__ = ["DependentGP", "Coupling", "Posterior"]
@@ -398,7 +398,9 @@ class DependentGP(torch.nn.Module):
 
         try:
             opt.step(closure)
-        except FloatingPointError:
+        except (FloatingPointError, CholeskyError):
+            # a line-search trial point left the region where the likelihood is defined (e.g. an
+            # overflowing lengthscale): keep the best point evaluated so far
             if best["state"] is None:
                 raise
         if best["state"] is not None:

@@ -22,7 +22,11 @@ import math
 
 import torch
 
-__all__ = ["robust_cholesky", "se_ard", "exact_mll"]
+__all__ = ["CholeskyError", "robust_cholesky", "se_ard", "exact_mll"]
+
+
+class CholeskyError(RuntimeError):
+    """A kernel matrix stayed not positive definite (or not finite) after the jitter escalations."""
 
 
 def robust_cholesky(k: torch.Tensor, max_tries: int = 6) -> torch.Tensor:
@@ -32,7 +36,7 @@ def robust_cholesky(k: torch.Tensor, max_tries: int = 6) -> torch.Tensor:
     times.
 
     Raises:
-        RuntimeError: naming the output whose matrix is still not positive definite.
+        CholeskyError: naming the output whose matrix is still not positive definite.
     """
     chol, info = torch.linalg.cholesky_ex(k)
     # a NaN anywhere in the lower triangle reaches the diagonal, so checking it suffices
@@ -53,7 +57,7 @@ def robust_cholesky(k: torch.Tensor, max_tries: int = 6) -> torch.Tensor:
                 chol[e] = c
                 break
         else:
-            raise RuntimeError(
+            raise CholeskyError(
                 f"Cholesky of the kernel matrix of output {e} failed after {max_tries} jitter escalations "
                 f"(last jitter {jitter:.3g}); the data or hyperparameters are degenerate"
             )

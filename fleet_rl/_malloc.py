@@ -1,0 +1,51 @@
+"""Keep freed heap memory in the process instead of returning it to the kernel (glibc only).
+
+A rollout step allocates and frees the same ``[P, n, n]`` blocks (several MB each) over and over.
+With glibc's defaults a freed block at the top of the heap is given back to the kernel (trimmed)
+and the next allocation faults its pages in again, zero-filled: at ``n = 560`` that page-fault work
+cost more than the matrix products themselves (``scripts/bench.py moments`` reports both
+settings). Raising ``M_TOP_PAD`` keeps that much free memory at the top of the heap, so the next
+allocation reuses pages that are already mapped. Values are unchanged: only where the memory
+comes from differs. This is the advice PyTorch gives for CPU inference (a caching allocator such
+as jemalloc or tcmalloc), done with glibc's own ``mallopt``.
+
+It is called by the entry points (the experiment runner, ``scripts/learn.py``, the benchmark);
+importing the package changes nothing. ``FLEET_RL_MALLOC=default`` in the environment turns it off.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import sys
+
+__all__ = ["keep_freed_memory"]
+
+_M_TOP_PAD = -2  # from glibc's malloc.h
+TOP_PAD_BYTES = 256 * 1024 * 1024
+_done: bool | None = None
+
+
+def keep_freed_memory(top_pad: int = TOP_PAD_BYTES) -> bool:
+    """Ask glibc to keep ``top_pad`` bytes of freed memory mapped (once per process).
+
+    Returns whether the setting took effect (``False`` off Linux/glibc, or when
+    ``FLEET_RL_MALLOC=default``).
+    """
+    global _done
+    if _done is not None:
+        return _done
+    _done = False
+    if os.environ.get("FLEET_RL_MALLOC", "").lower() == "default" or not sys.platform.startswith("linux"):
+        return _done
+    name = ctypes.util.find_library("c")
+    try:
+        libc = ctypes.CDLL(name or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # not glibc (e.g. musl): leave the allocator alone
+        return _done
+    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+    mallopt.restype = ctypes.c_int
+    _done = bool(mallopt(_M_TOP_PAD, int(top_pad)))
+    return _done
