@@ -6,8 +6,8 @@ and the next allocation faults its pages in again, zero-filled: at ``n = 560`` t
 cost more than the matrix products themselves (``scripts/bench.py moments`` reports both
 settings). Raising ``M_TOP_PAD`` keeps that much free memory at the top of the heap, so the next
 allocation reuses pages that are already mapped. Values are unchanged: only where the memory
-comes from differs. This is the advice PyTorch gives for CPU inference (a caching allocator such
-as jemalloc or tcmalloc), done with glibc's own ``mallopt``.
+comes from differs. PyTorch's performance-tuning guide suggests a caching allocator (jemalloc,
+tcmalloc) on CPU for the same reason; this is the simplest form of it, with glibc's own ``mallopt``.
 
 It is called by the entry points (the experiment runner, ``scripts/learn.py``, the benchmark);
 importing the package changes nothing. ``FLEET_RL_MALLOC=default`` in the environment turns it off.

@@ -127,11 +127,11 @@ def _moments_at(n: int, threads: int, horizon: int, repeats: int, allocator: str
     """
     from fleet_rl._malloc import keep_freed_memory
     from fleet_rl.models.moments import moment_match, prepare
+    from fleet_rl.pilco.policy import RBFPolicy
+    from fleet_rl.pilco.rollout import TaskSpec, rollout
 
     if allocator == "keep":
         keep_freed_memory()
-    from fleet_rl.pilco.policy import RBFPolicy
-    from fleet_rl.pilco.rollout import TaskSpec, rollout
 
     torch.set_num_threads(threads)
     e, h = 4, horizon

@@ -2,7 +2,7 @@ hydra:
   run:
     dir: outputs/runs/${experiment.name}/${hydra.job.override_dirname}
   sweep:
-    dir: results/runs
+    dir: /work/main/results/runs
     subdir: ${experiment.name}/${hydra.job.override_dirname}
   launcher:
     _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
@@ -123,7 +123,7 @@ hydra:
     hydra:
     - hydra/launcher=joblib
     - hydra.launcher.n_jobs=2
-    - hydra.sweep.dir=results/runs
+    - hydra.sweep.dir=/work/main/results/runs
     - hydra.mode=MULTIRUN
     task:
     - seed=3
@@ -151,12 +151,12 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/main
+    cwd: /work/sweep
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/main/conf
+    - path: /work/sweep/conf
       schema: file
       provider: main
     - path: ''
