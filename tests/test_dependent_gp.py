@@ -106,10 +106,12 @@ def test_cholesky_failure_names_output():
         m._cholesky(k)
 
 
-def test_fit_keeps_best_point_when_a_trial_point_breaks_the_cholesky(monkeypatch):
-    """A line-search trial point whose kernel matrix fails (e.g. overflowing hyperparameters) ends the fit
-    at the best point evaluated so far instead of raising; a failure at the very first point raises."""
+def test_fit_steps_back_when_a_trial_point_breaks_the_cholesky(monkeypatch):
+    """A line-search trial point whose kernel matrix fails (e.g. overflowing hyperparameters) makes the line
+    search contract and the fit go on; a failure at the very first point raises."""
     x, y, t = icm_data(0.5, n=20, outputs=2)
+    reference = DependentGP(2).fit(x, y, t)
+    best = (-reference.marginal_log_likelihood() + reference.penalty()).item()
     calls = {"n": 0}
     mll = DependentGP.marginal_log_likelihood
 
@@ -121,8 +123,10 @@ def test_fit_keeps_best_point_when_a_trial_point_breaks_the_cholesky(monkeypatch
 
     monkeypatch.setattr(DependentGP, "marginal_log_likelihood", lambda self: failing(self, 4))
     m = DependentGP(2).fit(x, y, t)
-    assert calls["n"] == 4
-    assert torch.isfinite(m.lengthscales).all() and torch.isfinite(m.correlation).all()
+    assert calls["n"] > 10  # it went on after the failed point
+    monkeypatch.setattr(DependentGP, "marginal_log_likelihood", mll)
+    loss = (-m.marginal_log_likelihood() + m.penalty()).item()
+    assert math.isfinite(loss) and loss < best + 0.05 * abs(best)
     calls["n"] = 0
     monkeypatch.setattr(DependentGP, "marginal_log_likelihood", lambda self: failing(self, 1))
     with pytest.raises(CholeskyError):

@@ -36,6 +36,8 @@ from fleet_rl.models.moments import PredictiveTerms, moment_match
 
 __all__ = ["DependentGP", "Coupling", "Posterior"]
 
+_REJECTED_LOSS = 1e6  # fit loss reported for a trial point whose likelihood is not defined
+
 Coupling = Literal["dependent", "pooled", "independent"]
 COUPLINGS = ("dependent", "pooled", "independent")
 
@@ -387,22 +389,27 @@ class DependentGP(torch.nn.Module):
 
         def closure():
             opt.zero_grad()
-            loss = (-self.marginal_log_likelihood() + self.penalty()) / n
-            if not torch.isfinite(loss):
-                raise FloatingPointError("marginal likelihood became non-finite during the fit")
-            loss.backward()
+            try:
+                loss = (-self.marginal_log_likelihood() + self.penalty()) / n
+                if not torch.isfinite(loss):
+                    raise FloatingPointError("marginal likelihood became non-finite during the fit")
+                loss.backward()
+                if any(p.grad is not None and not torch.isfinite(p.grad).all() for p in params):
+                    raise FloatingPointError("non-finite marginal-likelihood gradient during the fit")
+            except (FloatingPointError, CholeskyError):
+                if best["state"] is None:
+                    raise  # the starting point itself is broken: say so
+                # a line-search trial point left the region where the likelihood is defined (e.g. an
+                # overflowing lengthscale). Like pilco-matlab's minimize, which pulls such a step back,
+                # report a very poor finite value with zero gradient so that the line search contracts.
+                opt.zero_grad(set_to_none=False)
+                return torch.tensor(_REJECTED_LOSS, dtype=torch.float64)
             if loss.item() < best["loss"]:
                 best["loss"] = loss.item()
                 best["state"] = {k: v.detach().clone() for k, v in gp.state_dict().items()}
             return loss
 
-        try:
-            opt.step(closure)
-        except (FloatingPointError, CholeskyError):
-            # a line-search trial point left the region where the likelihood is defined (e.g. an
-            # overflowing lengthscale): keep the best point evaluated so far
-            if best["state"] is None:
-                raise
+        opt.step(closure)
         if best["state"] is not None:
             gp.load_state_dict(best["state"])
         self._invalidate()
