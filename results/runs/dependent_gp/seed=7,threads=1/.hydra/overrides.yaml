@@ -1,0 +1,3 @@
+- seed=7
+- +experiment=dependent_gp
+- threads=1

@@ -1,0 +1,3 @@
+- seed=8
+- +experiment=dependent_gp
+- threads=1

@@ -1,0 +1,3 @@
+- seed=9
+- +experiment=dependent_gp
+- threads=1

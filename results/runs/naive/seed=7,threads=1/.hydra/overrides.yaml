@@ -1,0 +1,3 @@
+- seed=7
+- +experiment=naive
+- threads=1

@@ -1,0 +1,3 @@
+- seed=8
+- +experiment=naive
+- threads=1

@@ -1,0 +1,3 @@
+- seed=9
+- +experiment=naive
+- threads=1

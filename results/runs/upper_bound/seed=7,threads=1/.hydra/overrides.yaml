@@ -1,0 +1,3 @@
+- seed=7
+- +experiment=upper_bound
+- threads=1

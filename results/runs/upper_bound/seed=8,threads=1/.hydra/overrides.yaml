@@ -1,0 +1,3 @@
+- seed=8
+- +experiment=upper_bound
+- threads=1

@@ -1,0 +1,3 @@
+- seed=9
+- +experiment=upper_bound
+- threads=1
