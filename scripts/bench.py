@@ -2,6 +2,7 @@
 
 python scripts/bench.py fit        # dependent-GP fit: 5 agents, 4 outputs, 1,500 samples
 python scripts/bench.py moments    # moment matching and rollouts, n in {100, 400, 1600}, vs TorchRL
+python scripts/bench.py batch      # pendulum rollouts: one start distribution against a batch of 10
 
 Each n of ``moments`` runs in a fresh process, so the peak memory it prints belongs to that n alone
 (the resident set of the process, libraries included; the imports alone are printed first), and
@@ -214,6 +215,54 @@ def bench_moments(args) -> None:
         )
 
 
+def bench_batch(args) -> None:
+    """Cost per batch element of a pendulum rollout (forward+backward) with ``B`` start distributions.
+
+    The pendulum's GP (2 outputs, 4 inputs) and one RBF policy; ``B = 1`` against ``B = args.batch``.
+    A ratio above 1 is what batching lockstep trials (seeds, agents) into one rollout could gain.
+    """
+    from fleet_rl._malloc import keep_freed_memory
+    from fleet_rl.models.moments import prepare
+    from fleet_rl.pilco.policy import RBFPolicy
+    from fleet_rl.pilco.rollout import TaskSpec, rollout
+
+    keep_freed_memory()
+    torch.set_num_threads(args.threads)
+    spec = TaskSpec.pendulum()
+    e, d = spec.state_dim, len(spec.gp_inputs) + 1
+    print(f"batch: pendulum rollouts, {args.horizon} steps, float64, {args.threads} threads, best of {args.repeats}")
+    for n in args.n:
+        g = torch.Generator().manual_seed(0)
+        corr = torch.tensor([[1.0, 0.8], [0.8, 1.0]], dtype=torch.float64)
+        x, y, t = sample_icm(
+            corr, n // 2 + 1, num_inputs=d, num_outputs=e, lengthscale=1.5, shared_inputs=False, seed=1
+        )
+        model = DependentGP(2).set_data(x[:n], 0.3 * y[:n], t[:n])
+        model.set_hyperparameters(
+            lengthscales=torch.full((e, d), 1.5, dtype=torch.float64),
+            signal_variances=torch.full((e,), 0.1, dtype=torch.float64),
+            noise_variances=torch.full((e,), 1e-3, dtype=torch.float64),
+            correlation=corr,
+        )
+        terms = prepare(model.predictive_terms(0, sparse=False))
+        pol = RBFPolicy(len(spec.policy_inputs), 1, spec.u_max, 10, generator=g)
+        per = {}
+        for b in (1, args.batch):
+            sm = spec.start_mean + 0.1 * torch.randn(b, spec.state_dim, generator=g, dtype=torch.float64)
+            sc = spec.start_cov.expand(b, -1, -1).clone()
+
+            def fwd_bwd(sm=sm, sc=sc, pol=pol, terms=terms):
+                pol.zero_grad()
+                r, _, _ = rollout(pol, terms, spec, args.horizon, sm, sc)
+                r.sum().backward()
+
+            per[b] = _timed(fwd_bwd, args.repeats) / b
+        print(
+            f"  n={n:4d}: B=1 {per[1] * 1e3:7.1f} ms per rollout; B={args.batch} {per[args.batch] * 1e3:7.1f} ms "
+            f"per element: {per[1] / per[args.batch]:.1f}x less per element"
+        )
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="cmd", required=True)
@@ -236,6 +285,13 @@ def main(argv=None) -> None:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--threads", type=int, default=2)
     p.set_defaults(func=bench_moments)
+    p = sub.add_parser("batch", help="pendulum rollouts: B=1 against a batch")
+    p.add_argument("--n", type=int, nargs="+", default=[80, 240, 560])
+    p.add_argument("--batch", type=int, default=10)
+    p.add_argument("--horizon", type=int, default=40)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--threads", type=int, default=1)
+    p.set_defaults(func=bench_batch)
     args = parser.parse_args(argv)
     args.func(args)
 

@@ -87,13 +87,25 @@ def main(argv=None) -> None:
                 for r in rows
             ]
         )
-        done = pd.concat([done, frame], ignore_index=True)
-        args.out.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        done.to_csv(tmp, index=False)
-        os.replace(tmp, path)
+        done = _save_seed(path, frame, seed)
         print(f"seed {seed}: returns {np.round(frame['ret'].to_numpy(), 1).tolist()}, wall {wall:.0f} s")
     summarise(done, args.env)
+
+
+def _save_seed(path, frame: pd.DataFrame, seed: int) -> pd.DataFrame:
+    """Add one seed's rows to the CSV at ``path`` (atomically) and return the whole table.
+
+    The file is read again just before writing, so processes that run disjoint ``--seeds`` into the
+    same ``--out`` keep each other's rows.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    current = pd.read_csv(path) if path.exists() else pd.DataFrame(columns=frame.columns)
+    current = current[current["seed"] != seed]
+    table = pd.concat([current, frame], ignore_index=True).sort_values(["seed", "episode"], kind="stable")
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    table.to_csv(tmp, index=False)
+    os.replace(tmp, path)
+    return table
 
 
 def summarise(df: pd.DataFrame, env: str) -> None:

@@ -166,3 +166,21 @@ def test_keys_added_at_their_old_behaviour_keep_the_config_hash():
     new = OmegaConf.merge(old, {"policy": {"form": "weights"}})
     assert config_hash(new) == config_hash(old)
     assert config_hash(OmegaConf.merge(old, {"policy": {"form": "pseudo"}})) != config_hash(old)
+
+
+def test_learn_script_keeps_rows_of_other_processes(tmp_path):
+    """scripts/learn.py re-reads its CSV before adding a seed, so runs over disjoint seeds can share --out."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("learn_script", Path(__file__).parents[1] / "scripts" / "learn.py")
+    learn = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(learn)
+    path = tmp_path / "learning_pendulum.csv"
+    rows = lambda seed: pd.DataFrame({"seed": [seed, seed], "episode": [0, 1], "ret": [0.5 * seed, seed]})  # noqa: E731
+    learn._save_seed(path, rows(3), 3)  # process A
+    learn._save_seed(path, rows(1), 1)  # process B, which read the file before A wrote
+    table = learn._save_seed(path, rows(3).assign(ret=9.0), 3)  # A reruns its seed: replaced, not duplicated
+    on_disk = pd.read_csv(path)
+    assert on_disk.equals(table.reset_index(drop=True))
+    assert on_disk[["seed", "episode"]].values.tolist() == [[1, 0], [1, 1], [3, 0], [3, 1]]
+    assert (on_disk[on_disk.seed == 3]["ret"] == 9.0).all()
