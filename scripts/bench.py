@@ -120,6 +120,21 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def _synthetic_gp(agents: int, n: int, inputs: int, outputs: int) -> DependentGP:
+    """A dependent GP on ``n`` samples of a known ICM (correlations 0.8), hyperparameters set, not fitted."""
+    corr = torch.full((agents, agents), 0.8, dtype=torch.float64) + 0.2 * torch.eye(agents, dtype=torch.float64)
+    x, y, t = sample_icm(
+        corr, n // agents + 1, num_inputs=inputs, num_outputs=outputs, lengthscale=1.5, shared_inputs=False, seed=1
+    )
+    model = DependentGP(agents).set_data(x[:n], 0.3 * y[:n], t[:n])
+    return model.set_hyperparameters(
+        lengthscales=torch.full((outputs, inputs), 1.5, dtype=torch.float64),
+        signal_variances=torch.full((outputs,), 0.1, dtype=torch.float64),
+        noise_variances=torch.full((outputs,), 1e-3, dtype=torch.float64),
+        correlation=corr,
+    )
+
+
 def _moments_at(n: int, threads: int, horizon: int, repeats: int, allocator: str) -> list[str]:
     """Time moment matching and a rollout's forward+backward at ``n`` training points (one process).
 
@@ -139,19 +154,7 @@ def _moments_at(n: int, threads: int, horizon: int, repeats: int, allocator: str
     spec = TaskSpec.cartpole()  # 4 outputs; GP input: 5 augmented-state dims + 1 action
     spec_inputs = len(spec.gp_inputs) + 1
     g = torch.Generator().manual_seed(0)
-    a = 3
-    corr = torch.full((a, a), 0.8, dtype=torch.float64) + 0.2 * torch.eye(a, dtype=torch.float64)
-    x, y, t = sample_icm(
-        corr, n // a + 1, num_inputs=spec_inputs, num_outputs=e, lengthscale=1.5, shared_inputs=False, seed=1
-    )
-    x, y, t = x[:n], 0.3 * y[:n], t[:n]
-    model = DependentGP(a).set_data(x, y, t)
-    model.set_hyperparameters(
-        lengthscales=torch.full((e, spec_inputs), 1.5, dtype=torch.float64),
-        signal_variances=torch.full((e,), 0.1, dtype=torch.float64),
-        noise_variances=torch.full((e,), 1e-3, dtype=torch.float64),
-        correlation=corr,
-    )
+    model = _synthetic_gp(3, n, spec_inputs, e)
     lines = []
     modes = [("exact", False)] + ([("sparse", True)] if model.uses_sparse() else [])
     for label, sparse in modes:
@@ -233,18 +236,7 @@ def bench_batch(args) -> None:
     print(f"batch: pendulum rollouts, {args.horizon} steps, float64, {args.threads} threads, best of {args.repeats}")
     for n in args.n:
         g = torch.Generator().manual_seed(0)
-        corr = torch.tensor([[1.0, 0.8], [0.8, 1.0]], dtype=torch.float64)
-        x, y, t = sample_icm(
-            corr, n // 2 + 1, num_inputs=d, num_outputs=e, lengthscale=1.5, shared_inputs=False, seed=1
-        )
-        model = DependentGP(2).set_data(x[:n], 0.3 * y[:n], t[:n])
-        model.set_hyperparameters(
-            lengthscales=torch.full((e, d), 1.5, dtype=torch.float64),
-            signal_variances=torch.full((e,), 0.1, dtype=torch.float64),
-            noise_variances=torch.full((e,), 1e-3, dtype=torch.float64),
-            correlation=corr,
-        )
-        terms = prepare(model.predictive_terms(0, sparse=False))
+        terms = prepare(_synthetic_gp(2, n, d, e).predictive_terms(0, sparse=False))
         pol = RBFPolicy(len(spec.policy_inputs), 1, spec.u_max, 10, generator=g)
         per = {}
         for b in (1, args.batch):
