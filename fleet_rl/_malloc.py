@@ -1,13 +1,14 @@
 """Keep freed heap memory in the process instead of returning it to the kernel (glibc only).
 
 A rollout step allocates and frees the same ``[P, n, n]`` blocks (several MB each) over and over.
-With glibc's defaults a freed block at the top of the heap is given back to the kernel (trimmed)
-and the next allocation faults its pages in again, zero-filled: at ``n = 560`` that page-fault work
-cost more than the matrix products themselves (``scripts/bench.py moments`` reports both
-settings). Raising ``M_TOP_PAD`` keeps that much free memory at the top of the heap, so the next
-allocation reuses pages that are already mapped. Values are unchanged: only where the memory
-comes from differs. PyTorch's performance-tuning guide suggests a caching allocator (jemalloc,
-tcmalloc) on CPU for the same reason; this is the simplest form of it, with glibc's own ``mallopt``.
+With glibc's defaults a freed block at the top of the heap can be given back to the kernel (trimmed)
+and the next allocation then faults its pages in again, zero-filled. Raising ``M_TOP_PAD`` keeps
+that much free memory at the top of the heap, so the next allocation reuses pages that are already
+mapped. Values are unchanged: only where the memory comes from differs. PyTorch's
+performance-tuning guide suggests a caching allocator (jemalloc, tcmalloc) on CPU for the same
+reason; this is the simplest form of it, with glibc's own ``mallopt``. ``scripts/bench.py moments``
+reports both settings. In two runs the peak memory at ``n = 1600`` stayed under 1 GB with it (976
+and 721 MB; 980 and 1421 MB without); the speed difference was within the machine's noise.
 
 It is called by the entry points (the experiment runner, ``scripts/learn.py``, the benchmark);
 importing the package changes nothing. ``FLEET_RL_MALLOC=default`` in the environment turns it off.

@@ -178,7 +178,7 @@ class _PairContraction(torch.autograd.Function):
 def _matvec(q: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     """``q @ w`` for ``q [B, P, n, n]``, ``w [P, n]``: ``[B, P, n]``, one BLAS ``gemv`` per matrix.
 
-    (A batched ``bmm`` with one column is about 1.5x slower on CPU at these sizes.)
+    (A batched ``bmm`` with one column took about 1.5x as long in a CPU micro-benchmark at n = 400-560.)
     """
     b, p, n, _ = q.shape
     out = q.new_empty(b, p, n)
@@ -191,7 +191,8 @@ def _matvec(q: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
 def _dots(q: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
     """``sum(q ∘ k)`` over the last two dims for ``q [B, P, n, n]``, ``k [P, n, n]``: ``[B, P]``.
 
-    One BLAS ``dot`` per matrix, with no ``[n, n]`` temporary (3x faster than a one-element ``bmm``).
+    One BLAS ``dot`` per matrix, with no ``[n, n]`` temporary (a one-element ``bmm`` took about 3x as
+    long in a CPU micro-benchmark at n = 400-560).
     """
     b, p = q.shape[:2]
     out = q.new_empty(b, p)
