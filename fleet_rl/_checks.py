@@ -37,3 +37,21 @@ def non_negative(value, name: str) -> float:
     if not math.isfinite(v) or v < 0:
         raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
     return v
+
+
+REJECTED_LOSS = 1e6  # loss reported for an L-BFGS trial point where the objective is not defined
+
+
+def finite_grads(params) -> bool:
+    """Whether every gradient of ``params`` that exists is finite."""
+    return all(p.grad is None or torch.isfinite(p.grad).all() for p in params)
+
+
+def reject_trial_point(opt: torch.optim.Optimizer) -> torch.Tensor:
+    """The loss for a line-search trial point where the objective (or its gradient) is not finite.
+
+    A very poor, finite value with zero gradient, so that the strong-Wolfe line search contracts the
+    step instead of feeding NaN to the optimiser (pilco-matlab's ``minimize`` pulls such steps back).
+    """
+    opt.zero_grad(set_to_none=False)
+    return torch.tensor(REJECTED_LOSS, dtype=torch.float64)

@@ -29,14 +29,12 @@ import torch
 from gpytorch.constraints import GreaterThan, Positive
 from gpytorch.kernels import RBFKernel, ScaleKernel
 
-from fleet_rl._checks import as_float64
+from fleet_rl._checks import as_float64, finite_grads, reject_trial_point
 from fleet_rl.kernels import SphericalCoregionalizationKernel
 from fleet_rl.models.exact_mll import CholeskyError, exact_mll, robust_cholesky, se_ard
 from fleet_rl.models.moments import PredictiveTerms, moment_match
 
 __all__ = ["DependentGP", "Coupling", "Posterior"]
-
-_REJECTED_LOSS = 1e6  # fit loss reported for a trial point whose likelihood is not defined
 
 Coupling = Literal["dependent", "pooled", "independent"]
 COUPLINGS = ("dependent", "pooled", "independent")
@@ -394,16 +392,14 @@ class DependentGP(torch.nn.Module):
                 if not torch.isfinite(loss):
                     raise FloatingPointError("marginal likelihood became non-finite during the fit")
                 loss.backward()
-                if any(p.grad is not None and not torch.isfinite(p.grad).all() for p in params):
+                if not finite_grads(params):
                     raise FloatingPointError("non-finite marginal-likelihood gradient during the fit")
             except (FloatingPointError, CholeskyError):
                 if best["state"] is None:
                     raise  # the starting point itself is broken: say so
                 # a line-search trial point left the region where the likelihood is defined (e.g. an
-                # overflowing lengthscale). Like pilco-matlab's minimize, which pulls such a step back,
-                # report a very poor finite value with zero gradient so that the line search contracts.
-                opt.zero_grad(set_to_none=False)
-                return torch.tensor(_REJECTED_LOSS, dtype=torch.float64)
+                # overflowing lengthscale)
+                return reject_trial_point(opt)
             if loss.item() < best["loss"]:
                 best["loss"] = loss.item()
                 best["state"] = {k: v.detach().clone() for k, v in gp.state_dict().items()}

@@ -12,10 +12,9 @@ from collections.abc import Callable
 import torch
 from tqdm.auto import tqdm
 
+from fleet_rl._checks import finite_grads, reject_trial_point
 from fleet_rl.models.moments import PredictiveTerms
 from fleet_rl.pilco.rollout import RolloutError, TaskSpec, rollout
-
-_REJECTED = 1e6  # loss reported for a trial step whose rollout is not finite
 
 __all__ = ["expected_return", "optimise_policy", "optimise_with_restarts"]
 
@@ -74,15 +73,13 @@ def optimise_policy(
         try:
             value = expected_return(policy, gp, spec, horizon)
             (-value).backward()
-            if any(p.grad is not None and not torch.isfinite(p.grad).all() for p in params):
+            if not finite_grads(params):
                 raise RolloutError("non-finite policy gradient")
         except RolloutError:
             if best["evaluated"] == 0:
                 raise  # the starting point itself is broken: say so instead of optimising
-            # a line-search trial step left the region where the rollout (or its gradient) is finite:
-            # report a very poor, finite value with zero gradient so that the line search contracts
-            opt.zero_grad(set_to_none=False)
-            return torch.tensor(_REJECTED, dtype=torch.float64)
+            # a line-search trial step left the region where the rollout (or its gradient) is finite
+            return reject_trial_point(opt)
         best["evaluated"] += 1
         if value.item() > best["value"]:
             best["value"] = value.item()
