@@ -44,6 +44,12 @@ def main(argv=None) -> None:
     parser.add_argument("--squash", choices=["sin", "gsat"], default="sin")
     parser.add_argument("--policy-form", choices=["weights", "pseudo"], default="weights")
     parser.add_argument(
+        "--unit-steps", action="store_true", help="L-BFGS line searches start at the full step after the first"
+    )
+    parser.add_argument(
+        "--reward-width", type=float, default=None, help="w of exp(-d^2/w^2) (default: the paper's 0.5)"
+    )
+    parser.add_argument(
         "--out", type=Path, default=Path("results"), help="one directory per setting: finished seeds there are kept"
     )
     args = parser.parse_args(argv)
@@ -51,13 +57,14 @@ def main(argv=None) -> None:
     keep_freed_memory()
     torch.set_num_threads(args.threads)
     iterations = args.iterations or (75 if args.env == "pendulum" else 150)
-    spec = TaskSpec.pendulum() if args.env == "pendulum" else TaskSpec.cartpole()
+    width = {} if args.reward_width is None else {"reward_width": args.reward_width}
+    spec = TaskSpec.pendulum(**width) if args.env == "pendulum" else TaskSpec.cartpole(**width)
     path = args.out / f"learning_{args.env}.csv"
     done = pd.read_csv(path) if path.exists() else pd.DataFrame()
     for seed in args.seeds:
         if len(done) and seed in set(done["seed"]):
             continue
-        env = gym.make(ENV_IDS[args.env])
+        env = gym.make(ENV_IDS[args.env], **width)
         t0 = time.perf_counter()
         rows = pilco(
             env,
@@ -69,6 +76,7 @@ def main(argv=None) -> None:
             num_basis=args.num_basis,
             squash=args.squash,
             policy_form=args.policy_form,
+            unit_steps=args.unit_steps,
         )
         wall = time.perf_counter() - t0
         frame = pd.DataFrame(

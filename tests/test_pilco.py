@@ -272,3 +272,33 @@ def test_pseudo_target_policy_is_the_rbf_network_with_solved_weights():
     assert {n for n, _ in pseudo.named_parameters()} >= {"log_signal_std", "log_noise_std", "weights"}
     with pytest.raises(ValueError, match="form"):
         RBFPolicy(3, form="targets")
+
+
+def test_unit_steps_search_improves_within_its_evaluation_budget(monkeypatch):
+    import fleet_rl.pilco.search as search
+
+    calls = []
+    real = search.rollout
+
+    def counted(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+
+    monkeypatch.setattr(search, "rollout", counted)
+    spec = TaskSpec.pendulum()
+    gp = _toy_gp(spec)
+    values, used = {}, {}
+    for unit in (False, True):
+        pol = RBFPolicy(3, 1, u_max=2.5, generator=torch.Generator().manual_seed(0))
+        with torch.no_grad():
+            before = expected_return(pol, gp, spec, 10).item()
+        calls.clear()
+        values[unit] = optimise_policy(pol, gp, spec, horizon=10, iterations=10, progress=False, unit_steps=unit)
+        used[unit] = len(calls)
+        with torch.no_grad():
+            assert abs(expected_return(pol, gp, spec, 10).item() - values[unit]) < 1e-12
+        assert values[unit] > before
+    # quasi-Newton steps tried at full length first: fewer rollouts for the same 10 iterations
+    # (here 13 against 23), within the budget of two rounds of 1.5 * iterations evaluations
+    assert used[True] < used[False] <= 2 * (int(10 * 1.5) + 1) + 2
+    assert values[True] >= values[False] - 1e-3

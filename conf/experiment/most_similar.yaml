@@ -11,5 +11,11 @@ experiment:
   policies: shared
   data: most_similar
 
+# pilco-matlab's cart-pole scenario where the paper is silent (README, "Cart-pole settings")
+policy:
+  form: pseudo
+  squash: gsat
+
 optim:
-  iterations: 150
+  iterations: 150   # PILCO's cart-pole budget
+  unit_steps: true

@@ -136,6 +136,7 @@ class OptimConfig:
     lr: float = 0.01
     restarts: int = 3  # fresh policies tried when a search ends on the reward's plateau
     plateau: float = 0.01  # the expected return below which a search counts as stuck
+    unit_steps: bool = False  # L-BFGS line searches start at the full step after the first
 
 
 @dataclass

@@ -200,6 +200,7 @@ class Trial:
             method=str(getattr(s.optim.method, "value", s.optim.method)),
             lr=s.optim.lr,
             progress=s.progress,
+            unit_steps=bool(s.optim.unit_steps),
         )
         policy_seconds = time.perf_counter() - t0
         return _Plan(agents, model, corr, predicted, fit_seconds, policy_seconds, chosen, chosen_corr)

@@ -121,6 +121,7 @@ def pilco(
     plateau: float = 0.01,
     squash: str = "sin",
     policy_form: str = "weights",
+    unit_steps: bool = False,
 ) -> list[EpisodeResult]:
     """Target-only PILCO: one random episode, then ``episodes`` learned ones.
 
@@ -129,6 +130,7 @@ def pilco(
             region of the saturating reward, where the gradient vanishes), optimise up to this many
             freshly initialised policies as well and keep the best (0: never).
         squash, policy_form: the policy's squashing and parametrisation (:func:`make_policy`).
+        unit_steps: :func:`~fleet_rl.pilco.search.optimise_policy`'s line-search start.
 
     Returns:
         ``episodes + 1`` :class:`EpisodeResult` rows with the real and predicted returns.
@@ -156,6 +158,7 @@ def pilco(
             plateau,
             iterations=iterations,
             progress=progress,
+            unit_steps=unit_steps,
         )
         t2 = time.perf_counter()
         data.append(run_episode(env, spec, horizon, policy, rng, seed + k))

@@ -35,6 +35,7 @@ def optimise_policy(
     lr: float = 0.01,
     progress: bool | None = None,
     lbfgs_lr: float = 0.1,
+    unit_steps: bool = False,
 ) -> float:
     """Maximise the expected return of ``policy`` in place through the GP ``gp``.
 
@@ -53,6 +54,11 @@ def optimise_policy(
             gradient's size; far from the target the saturating reward is flat, and a unit first
             step can land on a plateau of zero gradient (pilco-matlab's ``minimize`` starts with a
             step proportional to the gradient). The strong-Wolfe search extrapolates from it.
+        unit_steps: scale only each round's first (steepest-descent) step by ``lbfgs_lr`` and start
+            the later line searches at the full quasi-Newton step, as L-BFGS is designed to. With
+            ``False`` (the default, what Figures 1 and 2 ran) every line search starts at
+            ``lbfgs_lr`` times the step, so each iteration costs at least two rollouts and a round
+            ends on its evaluation limit sooner. The cart-pole needs ``True`` (see the README).
 
     Returns:
         the best expected return found; the policy is left at the best parameters.
@@ -101,7 +107,7 @@ def optimise_policy(
                 opt = torch.optim.LBFGS(
                     params,
                     lr=lbfgs_lr,
-                    max_iter=remaining,
+                    max_iter=1 if unit_steps else remaining,
                     max_eval=int(remaining * 1.5) + 1,
                     line_search_fn="strong_wolfe",
                     history_size=50,
@@ -109,7 +115,17 @@ def optimise_policy(
                     tolerance_change=1e-300,
                 )
                 opt.step(closure)
-                remaining -= max(1, opt.state[params[0]].get("n_iter", 1))
+                done = opt.state[params[0]].get("n_iter", 1)
+                if unit_steps and remaining > 1:
+                    # the first (steepest-descent) step was scaled by lbfgs_lr; quasi-Newton steps
+                    # start their line search at the full step, as L-BFGS is meant to
+                    group = opt.param_groups[0]
+                    group["lr"], group["max_iter"] = 1.0, remaining - 1
+                    group["max_eval"] = int(remaining * 1.5) + 1 - opt.state[params[0]]["func_evals"]
+                    if group["max_eval"] > 1:
+                        opt.step(closure)
+                    done = opt.state[params[0]].get("n_iter", 1)
+                remaining -= max(1, done)
                 failures = failures + 1 if best["value"] <= before else 0
                 policy.load_state_dict(best["state"])
         elif method == "adam":
