@@ -157,7 +157,7 @@ def test_config_couplings_are_the_models():
 
 
 def test_keys_added_at_their_old_behaviour_keep_the_config_hash():
-    """Run directories written before ``policy.form`` existed still resume (and ``pseudo`` does not)."""
+    """Run directories written before ``policy.form`` or ``optim.unit_steps`` existed still resume."""
     from omegaconf import OmegaConf
 
     from fleet_rl.fleet.checkpoint import config_hash
@@ -166,6 +166,9 @@ def test_keys_added_at_their_old_behaviour_keep_the_config_hash():
     new = OmegaConf.merge(old, {"policy": {"form": "weights"}})
     assert config_hash(new) == config_hash(old)
     assert config_hash(OmegaConf.merge(old, {"policy": {"form": "pseudo"}})) != config_hash(old)
+    old = OmegaConf.merge(old, {"optim": {"iterations": 75}})
+    assert config_hash(OmegaConf.merge(old, {"optim": {"unit_steps": False}})) == config_hash(old)
+    assert config_hash(OmegaConf.merge(old, {"optim": {"unit_steps": True}})) != config_hash(old)
 
 
 def test_learn_script_keeps_rows_of_other_processes(tmp_path):
