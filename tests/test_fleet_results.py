@@ -187,3 +187,48 @@ def test_learn_script_keeps_rows_of_other_processes(tmp_path):
     assert on_disk.equals(table.reset_index(drop=True))
     assert on_disk[["seed", "episode"]].values.tolist() == [[1, 0], [1, 1], [3, 0], [3, 1]]
     assert (on_disk[on_disk.seed == 3]["ret"] == 9.0).all()
+
+
+@pytest.mark.parametrize("other_finishes", [True, False])
+def test_concurrent_runs_split_the_pretraining_and_wait_for_the_rest(tmp_path, monkeypatch, other_finishes):
+    """A run computes the fleet agents nobody else holds, then waits for the entry another run holds
+    (and computes it itself when that run dies without writing it)."""
+    import fcntl
+    import threading
+    import time
+    from types import SimpleNamespace
+
+    from omegaconf import OmegaConf
+
+    from fleet_rl.fleet import pretrain
+    from fleet_rl.fleet.checkpoint import episodes_to_state, save_state
+    from fleet_rl.pilco.loop import Episode
+
+    def episode(a):
+        return Episode(np.full((3, 4), float(a)), np.zeros((2, 1)), np.ones(2))
+
+    computed = []
+    monkeypatch.setattr(pretrain, "pretrain_key", lambda cfg, fleet, a: str(a) * 64)
+    monkeypatch.setattr(pretrain, "pretrain_agent", lambda cfg, fleet, a: (computed.append(a) or [episode(a)], []))
+    cfg = OmegaConf.create({"seed": 0, "pretrain": {"episodes": 1}})
+    fleet = SimpleNamespace(name="cartpole", params=[{}] * 5)
+    held = tmp_path / f"pretrain-cartpole-agent2-seed0-{'2' * 16}.pt"
+    other_run = open(held.with_suffix(".lock"), "a")  # another run is computing agent 2
+    fcntl.flock(other_run, fcntl.LOCK_EX)
+    got = {}
+    worker = threading.Thread(target=lambda: got.update(pretrain.fleet_samples(cfg, fleet, [1, 2, 3], tmp_path)))
+    worker.start()
+    deadline = time.monotonic() + 30
+    while computed != [1, 3] and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.1)
+    assert computed == [1, 3] and worker.is_alive() and not got  # agents 1 and 3 done; waiting for 2
+    if other_finishes:
+        save_state(held, {"key": "2" * 64, "params": {}, "episodes": episodes_to_state([episode(7)]), "rows": []})
+    other_run.close()  # releases the lock, as the other run's exit would
+    worker.join(30)
+    assert not worker.is_alive() and list(got) == [1, 2, 3]
+    if other_finishes:  # agent 2 came from the other run's entry
+        assert computed == [1, 3] and float(got[2][0].states[0, 0]) == 7.0
+    else:  # taken over
+        assert computed == [1, 3, 2] and float(got[2][0].states[0, 0]) == 2.0

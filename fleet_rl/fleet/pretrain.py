@@ -4,11 +4,18 @@ Its samples (the random episode and its learned episodes) are what it shares wit
 They are computed once per seed and cached on disk, keyed by a hash of everything that determines
 them (the agent's parameters, the budget, the model, policy and policy-search settings, the seed),
 so that ``all_agents`` and ``most_similar`` runs (and reruns) reuse them. Cache files are written
-atomically; two runs computing the same entry at once write identical files.
+atomically. Runs that need the same entries at once share the work: each entry is computed under
+an exclusive ``flock`` on its ``.lock`` file, a run takes the entries no other run is computing,
+and waits for the others' only when nothing else is left (a lock dies with its process, so a
+killed run's entry is taken over). ``flock`` coordinates processes on one machine; on a cluster
+whose nodes share the cache over NFS it may not, and runs then compute the same entry twice
+(identical files), as before.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import logging
 from pathlib import Path
 
@@ -86,21 +93,59 @@ def pretrain_agent(cfg: DictConfig, fleet: FleetEnv, agent: int) -> tuple[list[E
     return trial.samples()[agent], rows
 
 
+@contextlib.contextmanager
+def _entry_lock(path: Path, wait: bool):
+    """Hold an exclusive ``flock`` on ``path``'s ``.lock`` file; yields whether it was taken."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_suffix(".lock"), "a") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            yield True
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def _load_entry(path: Path, key: str) -> list[Episode]:
+    entry = torch.load(path, weights_only=True)
+    if entry.get("key") != key:
+        raise ValueError(f"pre-training cache entry {path} does not match its key: delete it")
+    return episodes_from_state(entry["episodes"])
+
+
 def fleet_samples(cfg: DictConfig, fleet: FleetEnv, agents: list[int], cache_dir: Path) -> dict[int, list[Episode]]:
-    """The pre-trained samples of fleet ``agents``, from the cache or computed (and cached) now."""
-    out = {}
+    """The pre-trained samples of fleet ``agents``, from the cache or computed (and cached) now.
+
+    Entries that another run is computing are left to it while this run computes the rest; when
+    only those are left, this run waits for them (and computes any whose run died).
+    """
+    entries = {}
     for a in agents:
         key = pretrain_key(cfg, fleet, a)
-        path = Path(cache_dir) / f"pretrain-{fleet.name}-agent{a}-seed{int(cfg.seed)}-{key[:16]}.pt"
-        if path.exists():
-            entry = torch.load(path, weights_only=True)
-            if entry.get("key") != key:
-                raise ValueError(f"pre-training cache entry {path} does not match its key: delete it")
-            out[a] = episodes_from_state(entry["episodes"])
-            log.info("fleet agent %d: pre-trained samples from the cache (%s)", a, path)
-            continue
-        log.info("fleet agent %d: pre-training (target-only PILCO, %d episodes)", a, cfg.pretrain.episodes)
-        episodes, rows = pretrain_agent(cfg, fleet, a)
-        save_state(path, {"key": key, "params": fleet.params[a], "episodes": episodes_to_state(episodes), "rows": rows})
-        out[a] = episodes
-    return out
+        entries[a] = key, Path(cache_dir) / f"pretrain-{fleet.name}-agent{a}-seed{int(cfg.seed)}-{key[:16]}.pt"
+    out: dict[int, list[Episode]] = {}
+    while len(out) < len(agents):
+        pending = [a for a in agents if a not in out]
+        for wait in (False, True):  # first only entries nobody else holds; then wait for one
+            for a in pending if not wait else pending[:1]:
+                key, path = entries[a]
+                with _entry_lock(path, wait) as taken:
+                    if not taken:
+                        continue
+                    if path.exists():
+                        out[a] = _load_entry(path, key)
+                        log.info("fleet agent %d: pre-trained samples from the cache (%s)", a, path)
+                        continue
+                    log.info("fleet agent %d: pre-training (target-only PILCO, %d episodes)", a, cfg.pretrain.episodes)
+                    episodes, rows = pretrain_agent(cfg, fleet, a)
+                    save_state(
+                        path,
+                        {"key": key, "params": fleet.params[a], "episodes": episodes_to_state(episodes), "rows": rows},
+                    )
+                    out[a] = episodes
+            if len(out) > len(agents) - len(pending):
+                break  # progress without waiting: look at the rest again
+    return {a: out[a] for a in agents}
