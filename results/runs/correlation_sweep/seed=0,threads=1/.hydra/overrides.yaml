@@ -1,0 +1,3 @@
+- seed=0
+- +experiment=correlation_sweep
+- threads=1
