@@ -2,6 +2,9 @@
 
     python scripts/learn.py pendulum --seeds 0 1 2 3 4 5 6 7 8 9
     python scripts/learn.py cartpole --seeds 0 1 2 --iterations 150
+    # pilco-matlab's cart-pole scenario, as the cart-pole experiments run it (README, "Cart-pole settings")
+    python scripts/learn.py cartpole --restarts 3 --policy-form pseudo --squash gsat --unit-steps \
+        --reward-width 0.35355339 --out results/pilco_matlab
 
 Writes ``results/learning_<env>.csv`` (one row per seed and episode; rows of finished seeds are kept,
 so an interrupted run resumes with the next seed) and prints the per-episode mean return with a 95%
