@@ -43,6 +43,12 @@ def main(argv=None) -> None:
     parser.add_argument(
         "--restarts", type=int, default=0, help="fresh policies tried when the search ends on a plateau"
     )
+    parser.add_argument(
+        "--plateau",
+        type=float,
+        default=0.01,
+        help="expected return below which a search counts as stuck and --restarts are tried",
+    )
     parser.add_argument("--num-basis", type=int, default=10, help="RBF policy basis functions (the paper: 10)")
     parser.add_argument("--squash", choices=["sin", "gsat"], default="sin")
     parser.add_argument("--policy-form", choices=["weights", "pseudo"], default="weights")
@@ -76,6 +82,7 @@ def main(argv=None) -> None:
             iterations=iterations,
             seed=seed,
             restarts=args.restarts,
+            plateau=args.plateau,
             num_basis=args.num_basis,
             squash=args.squash,
             policy_form=args.policy_form,
