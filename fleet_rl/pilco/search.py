@@ -58,7 +58,7 @@ def optimise_policy(
             the later line searches at the full quasi-Newton step, as L-BFGS is designed to. With
             ``False`` (the default, what Figures 1 and 2 ran) every line search starts at
             ``lbfgs_lr`` times the step, so each iteration costs at least two rollouts and a round
-            ends on its evaluation limit sooner. The cart-pole needs ``True`` (see the README).
+            ends on its evaluation limit sooner. The cart-pole experiments use ``True`` (README).
 
     Returns:
         the best expected return found; the policy is left at the best parameters.
