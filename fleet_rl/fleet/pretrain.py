@@ -127,25 +127,26 @@ def fleet_samples(cfg: DictConfig, fleet: FleetEnv, agents: list[int], cache_dir
         key = pretrain_key(cfg, fleet, a)
         entries[a] = key, Path(cache_dir) / f"pretrain-{fleet.name}-agent{a}-seed{int(cfg.seed)}-{key[:16]}.pt"
     out: dict[int, list[Episode]] = {}
+
+    def take(a: int, wait: bool) -> bool:
+        """Load or compute agent ``a``'s entry under its lock; ``False`` if another run holds it."""
+        key, path = entries[a]
+        with _entry_lock(path, wait) as taken:
+            if not taken:
+                return False
+            if path.exists():
+                out[a] = _load_entry(path, key)
+                log.info("fleet agent %d: pre-trained samples from the cache (%s)", a, path)
+                return True
+            log.info("fleet agent %d: pre-training (target-only PILCO, %d episodes)", a, cfg.pretrain.episodes)
+            episodes, rows = pretrain_agent(cfg, fleet, a)
+            state = {"key": key, "params": fleet.params[a], "episodes": episodes_to_state(episodes), "rows": rows}
+            save_state(path, state)
+            out[a] = episodes
+            return True
+
     while len(out) < len(agents):
         pending = [a for a in agents if a not in out]
-        for wait in (False, True):  # first only entries nobody else holds; then wait for one
-            for a in pending if not wait else pending[:1]:
-                key, path = entries[a]
-                with _entry_lock(path, wait) as taken:
-                    if not taken:
-                        continue
-                    if path.exists():
-                        out[a] = _load_entry(path, key)
-                        log.info("fleet agent %d: pre-trained samples from the cache (%s)", a, path)
-                        continue
-                    log.info("fleet agent %d: pre-training (target-only PILCO, %d episodes)", a, cfg.pretrain.episodes)
-                    episodes, rows = pretrain_agent(cfg, fleet, a)
-                    save_state(
-                        path,
-                        {"key": key, "params": fleet.params[a], "episodes": episodes_to_state(episodes), "rows": rows},
-                    )
-                    out[a] = episodes
-            if len(out) > len(agents) - len(pending):
-                break  # progress without waiting: look at the rest again
+        if not any([take(a, wait=False) for a in pending]):  # a list: every free entry is taken
+            take(pending[0], wait=True)  # all held by other runs: wait for one
     return {a: out[a] for a in agents}
