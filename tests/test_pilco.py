@@ -302,3 +302,31 @@ def test_unit_steps_search_improves_within_its_evaluation_budget(monkeypatch):
     # (here 13 against 23), within the budget of two rounds of 1.5 * iterations evaluations
     assert used[True] < used[False] <= 2 * (int(10 * 1.5) + 1) + 2
     assert values[True] >= values[False] - 1e-3
+
+
+def test_search_steps_back_when_a_trial_point_breaks_the_policy_cholesky():
+    """A line-search trial point where the pseudo-form policy's kernel matrix is not positive
+    definite is rejected like a failed rollout (it crashed the search before); at the start it raises."""
+    from fleet_rl.models.moments import MomentMatchingError
+
+    class Fragile(RBFPolicy):
+        def __init__(self, fail_at, *a, **k):
+            super().__init__(*a, **k)
+            self.fail_at, self.calls = fail_at, 0
+
+        def prepared(self):
+            self.calls += 1
+            if self.calls in self.fail_at:
+                raise MomentMatchingError("the policy's pseudo-input kernel matrix is not positive definite")
+            return super().prepared()
+
+    spec = TaskSpec.pendulum()
+    gp = _toy_gp(spec)
+    kw = dict(u_max=2.5, generator=torch.Generator().manual_seed(0), form="pseudo")
+    pol = Fragile({2, 3}, 3, 1, **kw)  # the first two trial points fail
+    with torch.no_grad():
+        start = expected_return(RBFPolicy(3, 1, **{**kw, "generator": torch.Generator().manual_seed(0)}), gp, spec, 6)
+    best = optimise_policy(pol, gp, spec, horizon=6, iterations=5, progress=False)
+    assert pol.calls > 3 and best >= start.item()
+    with pytest.raises(MomentMatchingError, match="positive definite"):
+        optimise_policy(Fragile({1}, 3, 1, **kw), gp, spec, horizon=6, iterations=5, progress=False)

@@ -13,7 +13,7 @@ import torch
 from tqdm.auto import tqdm
 
 from fleet_rl._checks import finite_grads, reject_trial_point
-from fleet_rl.models.moments import PredictiveTerms
+from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms
 from fleet_rl.pilco.rollout import RolloutError, TaskSpec, rollout
 
 __all__ = ["expected_return", "optimise_policy", "optimise_with_restarts"]
@@ -81,10 +81,11 @@ def optimise_policy(
             (-value).backward()
             if not finite_grads(params):
                 raise RolloutError("non-finite policy gradient")
-        except RolloutError:
+        except MomentMatchingError:  # a RolloutError, or the policy's own (pseudo-input) Cholesky
             if best["evaluated"] == 0:
                 raise  # the starting point itself is broken: say so instead of optimising
-            # a line-search trial step left the region where the rollout (or its gradient) is finite
+            # a line-search trial step left the region where the rollout (or its gradient) is finite,
+            # or where the pseudo-form policy's kernel matrix is positive definite
             return reject_trial_point(opt)
         best["evaluated"] += 1
         if value.item() > best["value"]:
