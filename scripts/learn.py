@@ -29,8 +29,8 @@ from scipy import stats
 import fleet_rl  # noqa: F401  (registers the environments)
 from fleet_rl._malloc import keep_freed_memory
 from fleet_rl.envs.fleet import ENV_IDS
+from fleet_rl.fleet.agents import task_spec
 from fleet_rl.pilco.loop import pilco
-from fleet_rl.pilco.rollout import TaskSpec
 
 
 def main(argv=None) -> None:
@@ -67,13 +67,13 @@ def main(argv=None) -> None:
     torch.set_num_threads(args.threads)
     iterations = args.iterations or (75 if args.env == "pendulum" else 150)
     width = {} if args.reward_width is None else {"reward_width": args.reward_width}
-    spec = TaskSpec.pendulum(**width) if args.env == "pendulum" else TaskSpec.cartpole(**width)
     path = args.out / f"learning_{args.env}.csv"
     done = pd.read_csv(path) if path.exists() else pd.DataFrame()
     for seed in args.seeds:
         if len(done) and seed in set(done["seed"]):
             continue
         env = gym.make(ENV_IDS[args.env], **width)
+        spec = task_spec(args.env, env)  # the planner's pole length, action bound and width: the env's
         t0 = time.perf_counter()
         rows = pilco(
             env,

@@ -104,12 +104,12 @@ def optimise_policy(
             # with a fresh (steepest-descent) history; stop after two failures in a row
             remaining, failures = iterations, 0
             while remaining > 0 and failures < 2:
-                before = best["value"]
+                before, budget = best["value"], int(remaining * 1.5) + 1
                 opt = torch.optim.LBFGS(
                     params,
                     lr=lbfgs_lr,
                     max_iter=1 if unit_steps else remaining,
-                    max_eval=int(remaining * 1.5) + 1,
+                    max_eval=budget,
                     line_search_fn="strong_wolfe",
                     history_size=50,
                     tolerance_grad=1e-300,  # the saturating reward has tiny gradients far from the target
@@ -122,7 +122,7 @@ def optimise_policy(
                     # start their line search at the full step, as L-BFGS is meant to
                     group = opt.param_groups[0]
                     group["lr"], group["max_iter"] = 1.0, remaining - 1
-                    group["max_eval"] = int(remaining * 1.5) + 1 - opt.state[params[0]]["func_evals"]
+                    group["max_eval"] = budget - opt.state[params[0]]["func_evals"]
                     if group["max_eval"] > 1:
                         opt.step(closure)
                     done = opt.state[params[0]].get("n_iter", 1)
