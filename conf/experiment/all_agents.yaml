@@ -2,6 +2,7 @@
 # Figure 3 "All Agents": one pooled process over the target's and all four fleet agents' samples
 # (the fleet agents' samples come from their own cached target-only PILCO runs)
 defaults:
+  - /scenario: pilco_cartpole   # pilco-matlab's settings where the paper is silent
   - override /env: cartpole
   - override /model: pooled
 
@@ -11,11 +12,3 @@ experiment:
   policies: shared
   data: all
 
-# pilco-matlab's cart-pole scenario where the paper is silent (README, "Cart-pole settings")
-policy:
-  form: pseudo
-  squash: gsat
-
-optim:
-  iterations: 150   # PILCO's cart-pole budget
-  unit_steps: true

@@ -2,6 +2,7 @@
 # Figure 3 "Dependent GPs": at each episode a dependent GP over all five agents finds the fleet
 # agent most correlated with the target; the target then learns from its samples plus that agent's
 defaults:
+  - /scenario: pilco_cartpole   # pilco-matlab's settings where the paper is silent
   - override /env: cartpole
   - override /model: dependent
 
@@ -11,11 +12,3 @@ experiment:
   policies: shared
   data: most_similar
 
-# pilco-matlab's cart-pole scenario where the paper is silent (README, "Cart-pole settings")
-policy:
-  form: pseudo
-  squash: gsat
-
-optim:
-  iterations: 150   # PILCO's cart-pole budget
-  unit_steps: true

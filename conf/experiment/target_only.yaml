@@ -1,6 +1,7 @@
 # @package _global_
 # Figure 3 "Target Only": the cart-pole target learns alone (its own samples only)
 defaults:
+  - /scenario: pilco_cartpole   # pilco-matlab's settings where the paper is silent
   - override /env: cartpole
   - override /model: independent
 
@@ -10,11 +11,3 @@ experiment:
   policies: shared
   data: own
 
-# pilco-matlab's cart-pole scenario where the paper is silent (README, "Cart-pole settings")
-policy:
-  form: pseudo
-  squash: gsat
-
-optim:
-  iterations: 150   # PILCO's cart-pole budget
-  unit_steps: true
