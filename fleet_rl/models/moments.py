@@ -99,10 +99,12 @@ class _PairContraction(torch.autograd.Function):
     @staticmethod
     def _q(u, v, a, bm):
         # one matrix product gives the whole exponent: [2A, u, 1] [B, 1, v]^T = 2 A B^T + u 1^T + 1 v^T
+        # (the right factor is built already transposed: MKL's product with a contiguous [D + 2, n]
+        # factor took half the time of the transposed view, with identical bits)
         one = torch.ones_like(u).unsqueeze(-1)
         left = torch.cat([2.0 * a, u.unsqueeze(-1), one], -1)
-        right = torch.cat([bm, one, v.unsqueeze(-1)], -1)
-        return torch.matmul(left, right.mT).exp_()
+        right_t = torch.cat([bm.mT, one.mT, v.unsqueeze(-2)], -2)  # [B, P, D + 2, n]
+        return torch.matmul(left, right_t).exp_()
 
     @staticmethod
     def forward(ctx, u, v, a, bm, wa, wb, k_inv):
@@ -146,13 +148,13 @@ class _PairContraction(torch.autograd.Function):
                 big.addcmul_(ga[:, dg, :, None], wb[dg, None, :]).mul_(qd)
                 ones = torch.ones_like(u[:, dg]).unsqueeze(-1)
                 ra = torch.matmul(big, torch.cat([bm[:, dg], ones], -1))  # [B, k, n, D + 1]
-                rb = torch.matmul(big.mT, torch.cat([a[:, dg], ones], -1))
+                rb = torch.matmul(torch.cat([a[:, dg], ones], -1).mT, big).mT  # row-major reads of big
                 parts["a"].append(2.0 * ra[..., :-1])
                 parts["u"].append(ra[..., -1])
                 parts["b"].append(2.0 * rb[..., :-1])
                 parts["v"].append(rb[..., -1])
                 if want_wb:
-                    parts["qtwa"].append(torch.matmul(qd.mT, wa[dg].unsqueeze(-1)).squeeze(-1))
+                    parts["qtwa"].append(torch.matmul(wa[dg].unsqueeze(-2), qd).squeeze(-2))
             if s1 > m:  # G = g Q ∘ wa wb^T: matrix products with Q itself
                 whole = (m, s1) == (0, p)
                 od = slice(m, s1)
@@ -162,7 +164,7 @@ class _PairContraction(torch.autograd.Function):
                 ga_o, gb_o, qwb_o = (ga, gb, qwb) if whole else (ga[:, od], gb[:, od], qwb[:, od])
                 ra = torch.matmul(qo, wb_o.unsqueeze(-1) * bm_o)  # [B, k, n, D]
                 wa_col = wa_o.unsqueeze(-1)
-                rb = torch.matmul(qo.mT, torch.cat([wa_col * a_o, wa_col.expand(b, -1, -1, -1)], -1))
+                rb = torch.matmul(torch.cat([wa_col * a_o, wa_col.expand(b, -1, -1, -1)], -1).mT, qo).mT
                 parts["a"].append(2.0 * ga_o.unsqueeze(-1) * ra)
                 parts["u"].append(ga_o * qwb_o)
                 parts["b"].append(2.0 * gb_o.unsqueeze(-1) * rb[..., :-1])
