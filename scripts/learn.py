@@ -6,8 +6,10 @@
     python scripts/learn.py cartpole --restarts 3 --policy-form pseudo --squash gsat --unit-steps \
         --reward-width 0.35355339 --out results/pilco_matlab
 
-Writes ``results/learning_<env>.csv`` (one row per seed and episode; rows of finished seeds are kept,
-so an interrupted run resumes with the next seed) and prints the per-episode mean return with a 95%
+Writes ``results/learning_<env>.csv`` (one row per seed and episode; rows of finished seeds are kept)
+and, while a seed runs, ``learning_<env>.seed<k>.ckpt`` after every finished episode, so that an
+interrupted run continues the unfinished seed from its last finished episode (with the same rows as
+an uninterrupted run) and prints the per-episode mean return with a 95%
 confidence interval, the share of seeds that swung up and held the pole within the learned episodes,
 and the wall time per seed.
 """
@@ -31,6 +33,8 @@ from fleet_rl._malloc import keep_freed_memory
 from fleet_rl.envs.fleet import ENV_IDS
 from fleet_rl.fleet.agents import task_spec
 from fleet_rl.pilco.loop import pilco
+
+log = logging.getLogger(__name__)
 
 
 def main(argv=None) -> None:
@@ -69,12 +73,19 @@ def main(argv=None) -> None:
     width = {} if args.reward_width is None else {"reward_width": args.reward_width}
     path = args.out / f"learning_{args.env}.csv"
     done = pd.read_csv(path) if path.exists() else pd.DataFrame()
+    settings = {k: v for k, v in vars(args).items() if k not in ("seeds", "threads", "out")}
     for seed in args.seeds:
         if len(done) and seed in set(done["seed"]):
             continue
         env = gym.make(ENV_IDS[args.env], **width)
         spec = task_spec(args.env, env)  # the planner's pole length, action bound and width: the env's
+        ckpt = args.out / f"learning_{args.env}.seed{seed}.ckpt"
+        resume, before = _load_checkpoint(ckpt, settings)
         t0 = time.perf_counter()
+
+        def save(snapshot, ckpt=ckpt, t0=t0, before=before):
+            _save_checkpoint(ckpt, {"settings": settings, "wall": before + time.perf_counter() - t0, **snapshot})
+
         rows = pilco(
             env,
             spec,
@@ -87,8 +98,10 @@ def main(argv=None) -> None:
             squash=args.squash,
             policy_form=args.policy_form,
             unit_steps=args.unit_steps,
+            resume=resume,
+            on_episode=save,
         )
-        wall = time.perf_counter() - t0
+        wall = before + time.perf_counter() - t0
         frame = pd.DataFrame(
             [
                 dict(
@@ -106,8 +119,32 @@ def main(argv=None) -> None:
             ]
         )
         done = _save_seed(path, frame, seed)
+        ckpt.unlink(missing_ok=True)
         print(f"seed {seed}: returns {np.round(frame['ret'].to_numpy(), 1).tolist()}, wall {wall:.0f} s")
     summarise(done, args.env)
+
+
+def _load_checkpoint(path: Path, settings: dict) -> tuple[dict | None, float]:
+    """The unfinished seed's snapshot at ``path`` and its wall time so far (``(None, 0.0)`` if none).
+
+    Raises:
+        SystemExit: the checkpoint was written with other settings (it is left in place).
+    """
+    if not path.exists():
+        return None, 0.0
+    state = torch.load(path, weights_only=False)
+    if state.pop("settings") != settings:
+        raise SystemExit(f"{path} was written with other settings; delete it or use another --out")
+    log.info("%s: resuming after episode %d", path, len(state["results"]) - 1)
+    return state, float(state.pop("wall"))
+
+
+def _save_checkpoint(path: Path, state: dict) -> None:
+    """Write ``state`` to ``path`` atomically (a temporary file, then a rename)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
 
 
 def _save_seed(path, frame: pd.DataFrame, seed: int) -> pd.DataFrame:

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 
 from fleet_rl.fleet.cli import CONFIG_DIR, one_line
@@ -173,11 +174,7 @@ def test_keys_added_at_their_old_behaviour_keep_the_config_hash():
 
 def test_learn_script_keeps_rows_of_other_processes(tmp_path):
     """scripts/learn.py re-reads its CSV before adding a seed, so runs over disjoint seeds can share --out."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("learn_script", Path(__file__).parents[1] / "scripts" / "learn.py")
-    learn = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(learn)
+    learn = _learn_script()
     path = tmp_path / "learning_pendulum.csv"
     rows = lambda seed: pd.DataFrame({"seed": [seed, seed], "episode": [0, 1], "ret": [0.5 * seed, seed]})  # noqa: E731
     learn._save_seed(path, rows(3), 3)  # process A
@@ -187,6 +184,55 @@ def test_learn_script_keeps_rows_of_other_processes(tmp_path):
     assert on_disk.equals(table.reset_index(drop=True))
     assert on_disk[["seed", "episode"]].values.tolist() == [[1, 0], [1, 1], [3, 0], [3, 1]]
     assert (on_disk[on_disk.seed == 3]["ret"] == 9.0).all()
+
+
+def _learn_script():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("learn_script", Path(__file__).parents[1] / "scripts" / "learn.py")
+    learn = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(learn)
+    return learn
+
+
+def test_learn_script_resumes_an_unfinished_seed(tmp_path, monkeypatch):
+    """A seed killed after its first learned episode continues from its checkpoint to the same rows
+    and the same final state (policy and RNG streams)."""
+    learn = _learn_script()
+    # a fresh policy after every search (plateau inf), so the resumed run needs the restored RNG too
+    flags = ["--seeds", "0", "--episodes", "2", "--restarts", "1", "--plateau", "inf"]
+    argv = lambda out, it="2": ["pendulum", *flags, "--iterations", it, "--out", str(out)]  # noqa: E731
+    real, last = learn.pilco, {}
+
+    def recorded(*args, on_episode, kill_after=None, **kwargs):
+        def hook(snapshot):
+            on_episode(snapshot)
+            last[out_dir] = snapshot
+            if len(snapshot["results"]) - 1 == kill_after:
+                raise KeyboardInterrupt
+
+        return real(*args, on_episode=hook, **kwargs)
+
+    monkeypatch.setattr(learn, "pilco", recorded)
+    out_dir = "whole"
+    learn.main(argv(tmp_path / out_dir))
+    out_dir = "killed"
+    monkeypatch.setattr(learn, "pilco", lambda *a, **kw: recorded(*a, kill_after=1, **kw))
+    with pytest.raises(KeyboardInterrupt):
+        learn.main(argv(tmp_path / out_dir))
+    ckpt = tmp_path / "killed" / "learning_pendulum.seed0.ckpt"
+    assert ckpt.exists() and not (tmp_path / "killed" / "learning_pendulum.csv").exists()
+    monkeypatch.setattr(learn, "pilco", recorded)
+    with pytest.raises(SystemExit, match="other settings"):
+        learn.main(argv(tmp_path / out_dir, it="3"))
+    learn.main(argv(tmp_path / out_dir))
+    assert not ckpt.exists()
+    timing = ["fit_seconds", "policy_seconds", "seed_wall"]
+    whole, resumed = (pd.read_csv(tmp_path / d / "learning_pendulum.csv").drop(columns=timing) for d in last)
+    assert len(whole) == 3 and whole.equals(resumed)
+    a, b = last["whole"], last["killed"]
+    assert torch.equal(a["gen"], b["gen"]) and torch.equal(a["torch_global"], b["torch_global"])
+    assert a["rng"] == b["rng"] and all(torch.equal(a["policy"][k], b["policy"][k]) for k in a["policy"])
 
 
 @pytest.mark.parametrize("other_finishes", [True, False])

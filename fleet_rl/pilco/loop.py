@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -122,6 +123,8 @@ def pilco(
     squash: str = "sin",
     policy_form: str = "weights",
     unit_steps: bool = False,
+    resume: dict | None = None,
+    on_episode: Callable[[dict], None] | None = None,
 ) -> list[EpisodeResult]:
     """Target-only PILCO: one random episode, then ``episodes`` learned ones.
 
@@ -131,16 +134,41 @@ def pilco(
             freshly initialised policies as well and keep the best (0: never).
         squash, policy_form: the policy's squashing and parametrisation (:func:`make_policy`).
         unit_steps: :func:`~fleet_rl.pilco.search.optimise_policy`'s line-search start.
+        on_episode: called after every finished episode (the random one included) with a snapshot
+            of everything the loop needs to go on (episodes, rows, policy, RNG states; picklable).
+        resume: such a snapshot: the loop continues after its episode, and the rows equal an
+            uninterrupted run's (the same arguments are the caller's to ensure).
 
     Returns:
         ``episodes + 1`` :class:`EpisodeResult` rows with the real and predicted returns.
     """
     rng = np.random.default_rng(seed)
     gen = torch.Generator().manual_seed(seed)
-    data = [run_episode(env, spec, horizon, None, rng, seed)]
-    results = [EpisodeResult(0, data[0].ret, None, 0, extra={"held": data[0].held()})]
-    policy = make_policy(spec, num_basis, gen, squash, policy_form)
-    for k in range(1, episodes + 1):
+
+    def snapshot() -> dict:
+        return {
+            "data": list(data),
+            "results": list(results),
+            "policy": {k: v.detach().clone() for k, v in policy.state_dict().items()},
+            "rng": rng.bit_generator.state,
+            "gen": gen.get_state(),
+            "torch_global": torch.get_rng_state(),
+        }
+
+    if resume is None:
+        data = [run_episode(env, spec, horizon, None, rng, seed)]
+        results = [EpisodeResult(0, data[0].ret, None, 0, extra={"held": data[0].held()})]
+        policy = make_policy(spec, num_basis, gen, squash, policy_form)
+        if on_episode is not None:
+            on_episode(snapshot())
+    else:
+        data, results = list(resume["data"]), list(resume["results"])
+        policy = make_policy(spec, num_basis, gen, squash, policy_form)  # its shape; the state is restored
+        policy.load_state_dict(resume["policy"])
+        rng.bit_generator.state = resume["rng"]
+        gen.set_state(resume["gen"])
+        torch.set_rng_state(resume["torch_global"])
+    for k in range(len(results), episodes + 1):
         x, y = transitions(data, spec)
         t0 = time.perf_counter()
         model = DependentGP(1, coupling="pooled", **(model_kwargs or {})).fit(
@@ -164,4 +192,6 @@ def pilco(
         data.append(run_episode(env, spec, horizon, policy, rng, seed + k))
         results.append(EpisodeResult(k, data[-1].ret, predicted, len(x), t1 - t0, t2 - t1, {"held": data[-1].held()}))
         log.info("episode %d: return %.2f (predicted %.2f), n=%d", k, data[-1].ret, predicted, len(x))
+        if on_episode is not None:
+            on_episode(snapshot())
     return results
