@@ -255,7 +255,9 @@ def test_concurrent_runs_split_the_pretraining_and_wait_for_the_rest(tmp_path, m
 
     computed = []
     monkeypatch.setattr(pretrain, "pretrain_key", lambda cfg, fleet, a: str(a) * 64)
-    monkeypatch.setattr(pretrain, "pretrain_agent", lambda cfg, fleet, a: (computed.append(a) or [episode(a)], []))
+    monkeypatch.setattr(
+        pretrain, "pretrain_agent", lambda cfg, fleet, a, partial: (computed.append(a) or [episode(a)], [])
+    )
     cfg = OmegaConf.create({"seed": 0, "pretrain": {"episodes": 1}})
     fleet = SimpleNamespace(name="cartpole", params=[{}] * 5)
     held = tmp_path / f"pretrain-cartpole-agent2-seed0-{'2' * 16}.pt"
@@ -278,3 +280,42 @@ def test_concurrent_runs_split_the_pretraining_and_wait_for_the_rest(tmp_path, m
         assert computed == [1, 3] and float(got[2][0].states[0, 0]) == 7.0
     else:  # taken over
         assert computed == [1, 3, 2] and float(got[2][0].states[0, 0]) == 2.0
+
+
+def test_pretraining_killed_mid_way_continues_from_its_last_episode(tmp_path, monkeypatch):
+    """A fleet agent's pre-training is checkpointed per episode; a killed one continues to the same entry."""
+    from fleet_rl.fleet import pretrain
+    from fleet_rl.fleet.runner import build_plan
+
+    tiny = ["horizon=5", "optim.iterations=2", "model.fit_iterations=5", "threads=1", "pretrain.iterations=1"]
+    cfg = _compose("+experiment=all_agents", *tiny, "pretrain.episodes=2", f"cache_dir={tmp_path}")
+    plan = build_plan(cfg)
+
+    def entry(cache: Path):
+        (path,) = cache.glob("pretrain-cartpole-agent1-*.pt")
+        return torch.load(path, weights_only=True)
+
+    pretrain.fleet_samples(cfg, plan.base, [1], tmp_path / "whole")
+    real_save, saves = pretrain.save_state, []
+
+    def save_then_die(path, state):
+        real_save(path, state)
+        saves.append(path)
+        if path.suffix == ".partial" and len(state["rows"]) == 2:  # episodes 0 and 1 are done
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(pretrain, "save_state", save_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        pretrain.fleet_samples(cfg, plan.base, [1], tmp_path / "killed")
+    (partial,) = (tmp_path / "killed").glob("*.partial")
+    steps = []
+    monkeypatch.setattr(pretrain.Trial, "step", lambda self, real=pretrain.Trial.step: steps.append(1) or real(self))
+    pretrain.fleet_samples(cfg, plan.base, [1], tmp_path / "killed")
+    assert len(steps) == 1 and not partial.exists()  # only episode 2 was run again
+    whole, resumed = entry(tmp_path / "whole"), entry(tmp_path / "killed")
+    assert whole["key"] == resumed["key"]
+    assert all(torch.equal(a[k], b[k]) for a, b in zip(whole["episodes"], resumed["episodes"], strict=True) for k in a)
+    timing = ("fit_seconds", "policy_seconds")
+    assert [{k: v for k, v in r.items() if k not in timing} for r in whole["rows"]] == [
+        {k: v for k, v in r.items() if k not in timing} for r in resumed["rows"]
+    ]

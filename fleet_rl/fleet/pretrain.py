@@ -1,15 +1,15 @@
 """The cart-pole fleet's pre-training: each fleet agent first learns by target-only PILCO.
 
-Its samples (the random episode and its learned episodes) are what it shares with the target.
-They are computed once per seed and cached on disk, keyed by a hash of everything that determines
-them (the agent's parameters, the budget, the model, policy and policy-search settings, the seed),
-so that ``all_agents`` and ``most_similar`` runs (and reruns) reuse them. Cache files are written
-atomically. Runs that need the same entries at once share the work: each entry is computed under
-an exclusive ``flock`` on its ``.lock`` file, a run takes the entries no other run is computing,
-and waits for the others' only when nothing else is left (a lock dies with its process, so a
-killed run's entry is taken over). ``flock`` coordinates processes on one machine; on a cluster
-whose nodes share the cache over NFS it may not, and runs then compute the same entry twice
-(identical files), as before.
+Its samples (the random episode and its learned episodes) are what it shares with the target. They
+are computed once per seed and cached on disk, keyed by a hash of everything that determines them
+(the agent's parameters, the budget, the model, policy and policy-search settings, the seed), so
+that ``all_agents`` and ``most_similar`` runs (and reruns) reuse them. Cache files are written
+atomically. Runs that need the same entries at once share the work: each entry is computed under an
+exclusive ``flock`` on its ``.lock`` file, a run takes the entries no other run is computing, and
+waits for the others' only when nothing else is left (a lock dies with its process, so a killed
+run's entry is taken over, and continued from its last finished episode). ``flock`` coordinates
+processes on one machine; on a cluster whose nodes share the cache over NFS it may not, and runs
+then compute the same entry twice (identical files), as before.
 """
 
 from __future__ import annotations
@@ -23,7 +23,14 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from fleet_rl.fleet.agents import FleetEnv
-from fleet_rl.fleet.checkpoint import episodes_from_state, episodes_to_state, save_state, stable_hash
+from fleet_rl.fleet.checkpoint import (
+    FORMAT,
+    episodes_from_state,
+    episodes_to_state,
+    load_state,
+    save_state,
+    stable_hash,
+)
 from fleet_rl.fleet.config import DataSharing, Policies
 from fleet_rl.fleet.trial import Seeding, Trial, TrialSetup
 from fleet_rl.pilco.loop import Episode
@@ -69,8 +76,15 @@ def pretrain_key(cfg: DictConfig, fleet: FleetEnv, agent: int) -> str:
     )
 
 
-def pretrain_agent(cfg: DictConfig, fleet: FleetEnv, agent: int) -> tuple[list[Episode], list[dict]]:
-    """Target-only PILCO of ``agent`` in its own environment: its episodes and result rows."""
+def pretrain_agent(
+    cfg: DictConfig, fleet: FleetEnv, agent: int, partial: Path | None = None
+) -> tuple[list[Episode], list[dict]]:
+    """Target-only PILCO of ``agent`` in its own environment: its episodes and result rows.
+
+    ``partial``: a file where the unfinished pre-training is checkpointed after every episode; an
+    existing one (of the same key) is continued from its last finished episode, with the same
+    result as an uninterrupted run.
+    """
     setup = TrialSetup(
         fleet=fleet,
         learners=[agent],
@@ -86,10 +100,20 @@ def pretrain_agent(cfg: DictConfig, fleet: FleetEnv, agent: int) -> tuple[list[E
     )
     trial = Trial(setup)
     rows = []
-    for _ in range(int(cfg.pretrain.episodes) + 1):
+    key = pretrain_key(cfg, fleet, agent)
+    state = load_state(partial, key) if partial is not None else None
+    if state is not None:
+        trial.restore(state["trial"])
+        rows = list(state["rows"])
+        log.info(
+            "pre-training fleet agent %d: continuing after episode %d (%s)", agent, trial.next_episode - 1, partial
+        )
+    while trial.next_episode <= int(cfg.pretrain.episodes):
         rows += trial.step()[0]
         r = rows[-1]
         log.info("pre-training fleet agent %d, episode %d: return %.2f", agent, r["episode"], r["return"])
+        if partial is not None:
+            save_state(partial, {"format": FORMAT, "config_hash": key, "trial": trial.snapshot(), "rows": rows})
     return trial.samples()[agent], rows
 
 
@@ -139,9 +163,11 @@ def fleet_samples(cfg: DictConfig, fleet: FleetEnv, agents: list[int], cache_dir
                 log.info("fleet agent %d: pre-trained samples from the cache (%s)", a, path)
                 return True
             log.info("fleet agent %d: pre-training (target-only PILCO, %d episodes)", a, cfg.pretrain.episodes)
-            episodes, rows = pretrain_agent(cfg, fleet, a)
+            partial = path.with_suffix(".partial")  # the unfinished pre-training, per episode
+            episodes, rows = pretrain_agent(cfg, fleet, a, partial)
             state = {"key": key, "params": fleet.params[a], "episodes": episodes_to_state(episodes), "rows": rows}
             save_state(path, state)
+            partial.unlink(missing_ok=True)
             out[a] = episodes
             return True
 
