@@ -33,6 +33,7 @@ from fleet_rl._malloc import keep_freed_memory
 from fleet_rl.envs.fleet import ENV_IDS
 from fleet_rl.fleet.agents import task_spec
 from fleet_rl.pilco.loop import pilco
+from fleet_rl.pilco.policy import FORMS
 
 log = logging.getLogger(__name__)
 
@@ -55,7 +56,7 @@ def main(argv=None) -> None:
     )
     parser.add_argument("--num-basis", type=int, default=10, help="RBF policy basis functions (the paper: 10)")
     parser.add_argument("--squash", choices=["sin", "gsat"], default="sin")
-    parser.add_argument("--policy-form", choices=["weights", "pseudo"], default="weights")
+    parser.add_argument("--policy-form", choices=list(FORMS), default="weights")
     parser.add_argument(
         "--unit-steps", action="store_true", help="L-BFGS line searches start at the full step after the first"
     )

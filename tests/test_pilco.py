@@ -120,7 +120,7 @@ def _toy_gp(spec, n=25, seed=0):
     )
 
 
-@pytest.mark.parametrize("form", ["weights", "pseudo"])
+@pytest.mark.parametrize("form", ["weights", "pseudo", "congp"])
 def test_rollout_gradcheck_wrt_policy_parameters(form):
     spec = TaskSpec.pendulum()
     gp = _toy_gp(spec, n=8)
@@ -272,6 +272,23 @@ def test_pseudo_target_policy_is_the_rbf_network_with_solved_weights():
     assert {n for n, _ in pseudo.named_parameters()} >= {"log_signal_std", "log_noise_std", "weights"}
     with pytest.raises(ValueError, match="form"):
         RBFPolicy(3, form="targets")
+
+
+def test_congp_form_fixes_signal_and_noise_as_pilco_matlab():
+    """congp: the pseudo form's function at sigma_f = 1, sigma_n = 0.01, with only t, mu and Lambda trained."""
+    g = lambda: torch.Generator().manual_seed(3)  # noqa: E731
+    congp = RBFPolicy(3, 1, u_max=2.5, num_basis=6, generator=g(), form="congp")
+    pseudo = RBFPolicy(3, 1, u_max=2.5, num_basis=6, generator=g(), form="pseudo")
+    assert {n for n, _ in congp.named_parameters()} == {"centres", "weights", "log_lengthscales"}
+    assert {"log_signal_std", "log_noise_std"} <= set(congp.state_dict())
+    mean, cov = _gauss(3, 5)
+    with torch.no_grad():
+        for a, b in zip(congp.moments(mean[None], cov[None]), pseudo.moments(mean[None], cov[None]), strict=True):
+            torch.testing.assert_close(a, b, rtol=0, atol=0)
+    assert float(torch.exp(congp.log_noise_std)) == pytest.approx(0.01) and float(congp.log_signal_std) == 0.0
+    spec = TaskSpec.pendulum()
+    expected_return(congp, _toy_gp(spec, n=8), spec, horizon=3).backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in congp.parameters())
 
 
 def test_unit_steps_search_improves_within_its_evaluation_budget(monkeypatch):

@@ -2,4 +2,4 @@
 _target_: fleet_rl.pilco.loop.make_policy
 num_basis: 10
 squash: sin    # or gsat (pilco-matlab's)
-form: weights  # or pseudo: pilco-matlab's pseudo-targets and GP hyperparameters (congp)
+form: weights  # or congp: pilco-matlab's pseudo-targets (sigma_f, sigma_n fixed); pseudo: those trained too

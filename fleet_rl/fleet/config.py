@@ -67,6 +67,7 @@ class Coupling(str, Enum):
 class PolicyForm(str, Enum):
     weights = "weights"
     pseudo = "pseudo"
+    congp = "congp"
 
 
 class Method(str, Enum):

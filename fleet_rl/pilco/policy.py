@@ -8,10 +8,13 @@
 (the paper's ``θ_p = [w, μ, Λ]``, ``N = 10``). Its moments under a Gaussian ``s`` are the GP mean
 formulas of :mod:`fleet_rl.models.moments` without noise terms, then the sine squashing.
 
-``form="pseudo"`` is pilco-matlab's ``congp`` parametrisation of the same function: the parameters
-are pseudo-targets ``t [N, U]`` at the centres and GP hyperparameters ``(Λ, σ_f, σ_n)``, and
-``w = σ_f^2 (K + σ_n^2 I)^{-1} t`` with ``K_ij = σ_f^2 exp(-½ (μ_i - μ_j)^T Λ^{-1} (μ_i - μ_j))``.
-It is the same family of policies with a different parametrisation (and so different gradients).
+``form="congp"`` is pilco-matlab's ``congp`` parametrisation of the same function: the parameters
+are pseudo-targets ``t [N, U]`` at the centres ``μ`` and the length-scales ``Λ``, and
+``w = σ_f^2 (K + σ_n^2 I)^{-1} t`` with ``K_ij = σ_f^2 exp(-½ (μ_i - μ_j)^T Λ^{-1} (μ_i - μ_j))``,
+``σ_f = 1`` and ``σ_n = 0.01`` fixed (as ``congp.m`` fixes them, "to avoid numerical problems").
+``form="pseudo"`` is the same with ``σ_f`` and ``σ_n`` trained as well (so the optimiser can shrink
+the regulariser ``σ_n^2 / σ_f^2``). These are the same family of policies with different
+parametrisations (and so different gradients).
 
 References:
     M. P. Deisenroth and C. E. Rasmussen. PILCO. ICML 2011, §3 (policy representation).
@@ -28,7 +31,7 @@ from fleet_rl.pilco.transforms import squash_moments
 
 __all__ = ["RBFPolicy", "FORMS"]
 
-FORMS = ("weights", "pseudo")
+FORMS = ("weights", "pseudo", "congp")
 
 
 class RBFPolicy(torch.nn.Module):
@@ -40,8 +43,9 @@ class RBFPolicy(torch.nn.Module):
         u_max: action bound(s).
         num_basis: ``N`` basis functions (10 as in the paper).
         squash: ``"sin"`` or ``"gsat"`` (pilco-matlab's).
-        form: ``"weights"`` (the weights ``w`` are parameters) or ``"pseudo"`` (pilco-matlab's
-            pseudo-targets and GP hyperparameters, initialised at ``σ_f = 1``, ``σ_n = 0.01``).
+        form: ``"weights"`` (the weights ``w`` are parameters), ``"congp"`` (pilco-matlab's
+            pseudo-targets and length-scales, ``σ_f = 1`` and ``σ_n = 0.01`` fixed) or
+            ``"pseudo"`` (the same with ``σ_f`` and ``σ_n`` trained too, starting there).
         centres: optional ``[N, D_p]`` initial centres (PILCO draws them from the start
             distribution); default standard normal draws from ``generator``.
         generator: seeds the initial centres and the small initial weights ``N(0, 0.1^2)``.
@@ -81,9 +85,13 @@ class RBFPolicy(torch.nn.Module):
             0.1 * torch.randn(num_basis, action_dim, generator=generator, dtype=torch.float64)
         )
         self.log_lengthscales = torch.nn.Parameter(torch.zeros(input_dim, dtype=torch.float64))
-        if form == "pseudo":
-            self.log_signal_std = torch.nn.Parameter(torch.zeros((), dtype=torch.float64))
-            self.log_noise_std = torch.nn.Parameter(torch.tensor(math.log(0.01), dtype=torch.float64))
+        if form != "weights":
+            signal, noise = torch.zeros((), dtype=torch.float64), torch.tensor(math.log(0.01), dtype=torch.float64)
+            if form == "pseudo":
+                self.log_signal_std, self.log_noise_std = torch.nn.Parameter(signal), torch.nn.Parameter(noise)
+            else:  # congp: fixed, but part of the state_dict
+                self.register_buffer("log_signal_std", signal)
+                self.register_buffer("log_noise_std", noise)
 
     @property
     def action_dim(self) -> int:
