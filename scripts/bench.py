@@ -3,6 +3,7 @@
 python scripts/bench.py fit        # dependent-GP fit: 5 agents, 4 outputs, 1,500 samples
 python scripts/bench.py moments    # moment matching and rollouts, n in {100, 400, 1600}, vs TorchRL
 python scripts/bench.py batch      # pendulum rollouts: one start distribution against a batch of 10
+python scripts/bench.py refit CKPT # fit convergence: a learn.py checkpoint's data fitted with 100, 300, 1000 iterations
 
 Each n of ``moments`` runs in a fresh process, so the peak memory it prints belongs to that n alone
 (the resident set of the process, libraries included; the imports alone are printed first), and
@@ -255,6 +256,33 @@ def bench_batch(args) -> None:
         )
 
 
+def bench_refit(args) -> None:
+    """Fit the dynamics GP of a ``learn.py`` checkpoint's episodes with several iteration caps.
+
+    Prints the penalised negative log marginal likelihood per sample that each cap reaches (the
+    objective of :meth:`DependentGP.fit`), for the first ``k`` episodes and for all of them.
+    """
+    from fleet_rl.pilco.loop import transitions
+    from fleet_rl.pilco.rollout import TaskSpec
+
+    torch.set_num_threads(args.threads)
+    state = torch.load(args.checkpoint, weights_only=False)
+    spec = getattr(TaskSpec, args.env)()  # only its angle and GP-input indices are used
+    episodes = state["data"]
+    for k in sorted({min(args.first, len(episodes)), len(episodes)}):
+        x, y = transitions(episodes[:k], spec)
+        line = []
+        for it in args.iterations:
+            t0 = time.perf_counter()
+            model = DependentGP(1, coupling="pooled", fit_iterations=it).fit(
+                x, y, torch.zeros(len(x), dtype=torch.long)
+            )
+            with torch.no_grad():
+                loss = (-model.marginal_log_likelihood() + model.penalty()).item() / len(x)
+            line.append(f"{it} iterations: {loss:.4f} ({time.perf_counter() - t0:.1f} s)")
+        print(f"  {k} episodes, n={len(x)}: " + "; ".join(line))
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="cmd", required=True)
@@ -284,6 +312,13 @@ def main(argv=None) -> None:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=1)
     p.set_defaults(func=bench_batch)
+    p = sub.add_parser("refit", help="fit convergence on a learn.py checkpoint's data")
+    p.add_argument("checkpoint", help="a learn.py checkpoint (learning_<env>.seed<k>.ckpt)")
+    p.add_argument("--env", choices=["pendulum", "cartpole"], default="cartpole")
+    p.add_argument("--iterations", type=int, nargs="+", default=[100, 300, 1000])
+    p.add_argument("--first", type=int, default=4, help="also fit the first this many episodes alone")
+    p.add_argument("--threads", type=int, default=1)
+    p.set_defaults(func=bench_refit)
     args = parser.parse_args(argv)
     args.func(args)
 
