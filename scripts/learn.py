@@ -32,6 +32,7 @@ import fleet_rl  # noqa: F401  (registers the environments)
 from fleet_rl._malloc import keep_freed_memory
 from fleet_rl.envs.fleet import ENV_IDS
 from fleet_rl.fleet.agents import task_spec
+from fleet_rl.fleet.checkpoint import save_state  # atomic
 from fleet_rl.pilco.loop import pilco
 from fleet_rl.pilco.policy import FORMS
 
@@ -85,7 +86,7 @@ def main(argv=None) -> None:
         t0 = time.perf_counter()
 
         def save(snapshot, ckpt=ckpt, t0=t0, before=before):
-            _save_checkpoint(ckpt, {"settings": settings, "wall": before + time.perf_counter() - t0, **snapshot})
+            save_state(ckpt, {"settings": settings, "wall": before + time.perf_counter() - t0, **snapshot})
 
         rows = pilco(
             env,
@@ -138,14 +139,6 @@ def _load_checkpoint(path: Path, settings: dict) -> tuple[dict | None, float]:
         raise SystemExit(f"{path} was written with other settings; delete it or use another --out")
     log.info("%s: resuming after episode %d", path, len(state["results"]) - 1)
     return state, float(state.pop("wall"))
-
-
-def _save_checkpoint(path: Path, state: dict) -> None:
-    """Write ``state`` to ``path`` atomically (a temporary file, then a rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".{os.getpid()}.tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
 
 
 def _save_seed(path, frame: pd.DataFrame, seed: int) -> pd.DataFrame:
