@@ -155,15 +155,15 @@ def pilco(
             "torch_global": torch.get_rng_state(),
         }
 
+    # the policy's draws come from ``gen`` only, the random episode's from ``rng`` and the env
+    policy = make_policy(spec, num_basis, gen, squash, policy_form)
     if resume is None:
         data = [run_episode(env, spec, horizon, None, rng, seed)]
         results = [EpisodeResult(0, data[0].ret, None, 0, extra={"held": data[0].held()})]
-        policy = make_policy(spec, num_basis, gen, squash, policy_form)
         if on_episode is not None:
             on_episode(snapshot())
     else:
         data, results = list(resume["data"]), list(resume["results"])
-        policy = make_policy(spec, num_basis, gen, squash, policy_form)  # its shape; the state is restored
         policy.load_state_dict(resume["policy"])
         rng.bit_generator.state = resume["rng"]
         gen.set_state(resume["gen"])
