@@ -38,6 +38,9 @@ from fleet_rl.pilco.policy import FORMS
 
 log = logging.getLogger(__name__)
 
+# flags added after checkpoints were committed: at these values they are left out of the settings
+_ADDED_DEFAULTS = {"trig_lengthscale": 1.0, "noisy_input": False}
+
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -62,6 +65,14 @@ def main(argv=None) -> None:
         "--unit-steps", action="store_true", help="L-BFGS line searches start at the full step after the first"
     )
     parser.add_argument(
+        "--trig-lengthscale", type=float, default=1.0, help="initial policy length-scale of sin/cos (pilco-matlab: 0.7)"
+    )
+    parser.add_argument(
+        "--noisy-input",
+        action="store_true",
+        help="plan with half the GP noise variance added to the state the policy sees (pilco-matlab's propagate.m)",
+    )
+    parser.add_argument(
         "--reward-width", type=float, default=None, help="w of exp(-d^2/w^2) (default: the paper's 0.5)"
     )
     parser.add_argument(
@@ -76,6 +87,9 @@ def main(argv=None) -> None:
     path = args.out / f"learning_{args.env}.csv"
     done = pd.read_csv(path) if path.exists() else pd.DataFrame()
     settings = {k: v for k, v in vars(args).items() if k not in ("seeds", "threads", "out")}
+    for k, v in _ADDED_DEFAULTS.items():  # so that checkpoints written before these flags still resume
+        if settings[k] == v:
+            del settings[k]
     for seed in args.seeds:
         if len(done) and seed in set(done["seed"]):
             continue
@@ -100,6 +114,8 @@ def main(argv=None) -> None:
             squash=args.squash,
             policy_form=args.policy_form,
             unit_steps=args.unit_steps,
+            trig_lengthscale=args.trig_lengthscale,
+            noisy_input=args.noisy_input,
             resume=resume,
             on_episode=save,
         )

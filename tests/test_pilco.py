@@ -120,11 +120,14 @@ def _toy_gp(spec, n=25, seed=0):
     )
 
 
-@pytest.mark.parametrize("form", ["weights", "pseudo", "congp"])
-def test_rollout_gradcheck_wrt_policy_parameters(form):
+@pytest.mark.parametrize(("form", "noisy"), [("weights", False), ("pseudo", False), ("congp", False), ("congp", True)])
+def test_rollout_gradcheck_wrt_policy_parameters(form, noisy):
     spec = TaskSpec.pendulum()
     gp = _toy_gp(spec, n=8)
-    pol = RBFPolicy(3, 1, u_max=2.5, num_basis=3, generator=torch.Generator().manual_seed(0), form=form)
+    gp.noise_var = _t([0.05, 0.02])
+    pol = RBFPolicy(
+        3, 1, u_max=2.5, num_basis=3, generator=torch.Generator().manual_seed(0), form=form, noisy_input=noisy
+    )
     names = [k for k, _ in pol.named_parameters()]
 
     def f(*params):
@@ -347,3 +350,73 @@ def test_search_steps_back_when_a_trial_point_breaks_the_policy_cholesky():
     assert pol.calls > 3 and best >= start.item()
     with pytest.raises(MomentMatchingError, match="positive definite"):
         optimise_policy(Fragile({1}, 3, 1, **kw), gp, spec, horizon=6, iterations=5, progress=False)
+
+
+def _noisy_input_case():
+    """A state without angles (so the noisy-input moments are PILCO's Gaussian approximation only
+    through the action), a small predictive variance and a GP that follows the action."""
+    spec = TaskSpec(2, (), (0, 1), (0, 1), torch.eye(2), torch.zeros(2), 2.0, start_cov=torch.diag(_t([0.02, 0.01])))
+    g = torch.Generator().manual_seed(4)
+    gp = PredictiveTerms(
+        inputs=torch.randn(10, 3, generator=g),
+        beta=5 * torch.randn(2, 10, generator=g),
+        lengthscales=_t([[3.0, 3.0, 0.7], [3.0, 3.0, 0.7]]),
+        signal_var=_t([0.02, 0.02]),
+        k_inv=torch.eye(10).expand(2, 10, 10) * 0.01,
+        prior_scale=torch.ones(2),
+        noise_var=_t([0.3, 0.2]),
+    )
+    pol = RBFPolicy(2, 1, u_max=2.0, num_basis=4, generator=torch.Generator().manual_seed(5), noisy_input=True)
+    with torch.no_grad():
+        pol.weights.mul_(10.0)  # an action that depends clearly on the state
+    return spec, gp, pol
+
+
+def test_noisy_policy_input_step_against_monte_carlo():
+    """pilco-matlab's propagate.m: the policy acts on s + eps, eps ~ N(0, diag(sn^2) / 2); the GP sees [s, u]."""
+    spec, gp, pol = _noisy_input_case()
+    with torch.no_grad():
+        _, means, covs = rollout(pol, gp, spec, horizon=1)
+        pol.noisy_input = False
+        _, clean_means, clean_covs = rollout(pol, gp, spec, horizon=1)
+        pol.noisy_input = True
+        g = torch.Generator().manual_seed(6)
+        n = 400_000
+        s0 = torch.randn(n, 2, generator=g, dtype=torch.float64) @ torch.linalg.cholesky(spec.start_cov).T
+        u = pol(s0 + torch.randn(n, 2, generator=g, dtype=torch.float64) * (gp.noise_var / 2).sqrt())
+        x = torch.cat([s0, u], -1)
+        k = gp.signal_var[:, None, None] * torch.exp(
+            -0.5 * (((x[None, :, None] - gp.inputs[None, None]) / gp.lengthscales[:, None, None]) ** 2).sum(-1)
+        )  # [E, n, N]
+        mu = torch.einsum("enm,em->ne", k, gp.beta)
+        var = gp.signal_var - torch.einsum("enm,emk,enk->ne", k, gp.k_inv, k)
+        s1 = s0 + mu + var.clamp_min(0).sqrt() * torch.randn(n, 2, generator=g, dtype=torch.float64)
+    mc_mean, mc_cov = s1.mean(0), torch.cov(s1.T)
+    # Monte Carlo standard error of the mean about 3e-4; the rest is PILCO's Gaussian joint [s, u]
+    torch.testing.assert_close(means[0, 1], mc_mean, rtol=0, atol=2e-3)
+    torch.testing.assert_close(covs[0, 1], mc_cov, rtol=0, atol=1e-3)
+    # the noise matters here: the rollout of a policy that sees the latent state is off by more
+    assert (clean_means[0, 1] - mc_mean).abs().max() > 5e-3
+
+
+def test_noisy_policy_input_without_noise_is_the_plain_rollout_and_needs_gp_noise():
+    spec, gp, pol = _noisy_input_case()
+    gp.noise_var = torch.zeros(2, dtype=torch.float64)
+    noisy = rollout(pol, gp, spec, horizon=3)
+    pol.noisy_input = False
+    for a, b in zip(noisy, rollout(pol, gp, spec, horizon=3), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    pol.noisy_input = True
+    gp.noise_var = None
+    with pytest.raises(ValueError, match="noise variances"):
+        rollout(pol, gp, spec, horizon=3)
+
+
+def test_policy_length_scales_start_where_asked():
+    from fleet_rl.pilco.loop import make_policy
+
+    spec = TaskSpec.cartpole()
+    pol = make_policy(spec, 10, torch.Generator().manual_seed(0), trig_lengthscale=0.7)
+    torch.testing.assert_close(torch.exp(pol.log_lengthscales.detach()), _t([1.0, 1.0, 1.0, 0.7, 0.7]))
+    with pytest.raises(ValueError, match="lengthscales"):
+        RBFPolicy(2, lengthscales=_t([1.0, -1.0]))

@@ -42,7 +42,12 @@ _NOT_RESULTS = ("stop_after_episode", "progress", "cache_dir")
 
 # keys added after runs were committed, at the value that reproduces the earlier behaviour: at that
 # value they are left out of the hash, so that the earlier run directories still resume
-_ADDED_DEFAULTS = {("policy", "form"): "weights", ("optim", "unit_steps"): False}
+_ADDED_DEFAULTS = {
+    ("policy", "form"): "weights",
+    ("optim", "unit_steps"): False,
+    ("policy", "trig_lengthscale"): 1.0,
+    ("policy", "noisy_input"): False,
+}
 
 
 def stable_hash(obj) -> str:

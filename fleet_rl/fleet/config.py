@@ -126,6 +126,8 @@ class PolicyConfig:
     num_basis: int = 10
     squash: Squash = Squash.sin
     form: PolicyForm = PolicyForm.weights
+    trig_lengthscale: float = 1.0  # initial length-scale of the sin/cos inputs (pilco-matlab: 0.7)
+    noisy_input: bool = False  # plan with half the GP noise variance on the policy's input (pilco-matlab)
 
 
 @dataclass

@@ -100,6 +100,8 @@ def build_plan(cfg: DictConfig) -> ExperimentPlan:
         _need_int(cfg.stop_after_episode, "stop_after_episode", 0)
     if not cfg.optim.lr > 0:
         raise ValueError(f"optim.lr must be > 0, got {cfg.optim.lr}")
+    if not cfg.policy.trig_lengthscale > 0:
+        raise ValueError(f"policy.trig_lengthscale must be > 0, got {cfg.policy.trig_lengthscale}")
 
     agents = [dict(a) for a in OmegaConf.to_container(cfg.env.agents, resolve=True)]
     n = len(agents)

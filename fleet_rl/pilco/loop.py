@@ -74,15 +74,25 @@ def transitions(episodes: list[Episode], spec: TaskSpec) -> tuple[torch.Tensor, 
 
 
 def make_policy(
-    spec: TaskSpec, num_basis: int, generator: torch.Generator, squash: str = "sin", form: str = "weights"
+    spec: TaskSpec,
+    num_basis: int,
+    generator: torch.Generator,
+    squash: str = "sin",
+    form: str = "weights",
+    trig_lengthscale: float = 1.0,
+    noisy_input: bool = False,
 ) -> RBFPolicy:
     """An RBF policy with centres drawn from the start distribution's augmented state (as PILCO).
 
-    ``squash`` and ``form`` are :class:`~fleet_rl.pilco.policy.RBFPolicy`'s.
+    ``squash``, ``form`` and ``noisy_input`` are :class:`~fleet_rl.pilco.policy.RBFPolicy`'s.
+    ``trig_lengthscale`` is the initial length-scale of the policy's sin/cos inputs (the others
+    start at 1; pilco-matlab starts sin/cos at 0.7).
     """
     chol = torch.linalg.cholesky(spec.start_cov)
     s = spec.start_mean + torch.randn(num_basis, spec.state_dim, generator=generator, dtype=torch.float64) @ chol.T
     centres = augment_state(s, spec.angles)[:, list(spec.policy_inputs)]
+    trig = set(range(spec.state_dim, spec.aug_dim))
+    lengthscales = torch.tensor([trig_lengthscale if i in trig else 1.0 for i in spec.policy_inputs])
     return RBFPolicy(
         len(spec.policy_inputs),
         1,
@@ -92,6 +102,8 @@ def make_policy(
         centres,
         generator,
         str(getattr(form, "value", form)),
+        lengthscales.double(),
+        noisy_input,
     )
 
 
@@ -123,6 +135,8 @@ def pilco(
     squash: str = "sin",
     policy_form: str = "weights",
     unit_steps: bool = False,
+    trig_lengthscale: float = 1.0,
+    noisy_input: bool = False,
     resume: dict | None = None,
     on_episode: Callable[[dict], None] | None = None,
 ) -> list[EpisodeResult]:
@@ -132,7 +146,8 @@ def pilco(
         restarts: when the policy search ends with an expected return below ``plateau`` (a flat
             region of the saturating reward, where the gradient vanishes), optimise up to this many
             freshly initialised policies as well and keep the best (0: never).
-        squash, policy_form: the policy's squashing and parametrisation (:func:`make_policy`).
+        squash, policy_form, trig_lengthscale, noisy_input: the policy's squashing,
+            parametrisation, initial sin/cos length-scale and noisy-input flag (:func:`make_policy`).
         unit_steps: :func:`~fleet_rl.pilco.search.optimise_policy`'s line-search start.
         on_episode: called after every finished episode (the random one included) with a snapshot
             of everything the loop needs to go on (episodes, rows, policy, RNG states; picklable).
@@ -156,7 +171,10 @@ def pilco(
         }
 
     # the policy's draws come from ``gen`` only, the random episode's from ``rng`` and the env
-    policy = make_policy(spec, num_basis, gen, squash, policy_form)
+    def new_policy() -> RBFPolicy:
+        return make_policy(spec, num_basis, gen, squash, policy_form, trig_lengthscale, noisy_input)
+
+    policy = new_policy()
     if resume is None:
         data = [run_episode(env, spec, horizon, None, rng, seed)]
         results = [EpisodeResult(0, data[0].ret, None, 0, extra={"held": data[0].held()})]
@@ -181,7 +199,7 @@ def pilco(
             terms,
             spec,
             horizon,
-            lambda: make_policy(spec, num_basis, gen, squash, policy_form),
+            new_policy,
             restarts,
             plateau,
             iterations=iterations,

@@ -46,6 +46,12 @@ class RBFPolicy(torch.nn.Module):
         form: ``"weights"`` (the weights ``w`` are parameters), ``"congp"`` (pilco-matlab's
             pseudo-targets and length-scales, ``σ_f = 1`` and ``σ_n = 0.01`` fixed) or
             ``"pseudo"`` (the same with ``σ_f`` and ``σ_n`` trained too, starting there).
+        lengthscales: optional ``[D_p]`` initial length-scales (default all 1).
+        noisy_input: in a rollout, compute the action moments from the state distribution with
+            half the dynamics GP's noise variances added (pilco-matlab's ``propagate.m``: the real
+            policy acts on noisy measurements); the action's cross-covariance with the latent
+            state is then the latent state's covariance times ``S_noisy^{-1} Cov_noisy[s, u]``.
+            A flag read by :func:`~fleet_rl.pilco.rollout.rollout`; :meth:`moments` is unchanged.
         centres: optional ``[N, D_p]`` initial centres (PILCO draws them from the start
             distribution); default standard normal draws from ``generator``.
         generator: seeds the initial centres and the small initial weights ``N(0, 0.1^2)``.
@@ -64,6 +70,8 @@ class RBFPolicy(torch.nn.Module):
         centres: torch.Tensor | None = None,
         generator: torch.Generator | None = None,
         form: str = "weights",
+        lengthscales: torch.Tensor | None = None,
+        noisy_input: bool = False,
     ):
         super().__init__()
         if num_basis < 1 or input_dim < 1 or action_dim < 1:
@@ -77,14 +85,20 @@ class RBFPolicy(torch.nn.Module):
         centres = torch.as_tensor(centres, dtype=torch.float64)
         if centres.shape != (num_basis, input_dim):
             raise ValueError(f"centres must be [{num_basis}, {input_dim}], got {tuple(centres.shape)}")
+        if lengthscales is None:
+            lengthscales = torch.ones(input_dim, dtype=torch.float64)
+        lengthscales = torch.as_tensor(lengthscales, dtype=torch.float64)
+        if lengthscales.shape != (input_dim,) or not bool((lengthscales > 0).all()):
+            raise ValueError(f"lengthscales must be [{input_dim}] and positive, got {lengthscales.tolist()}")
         self.squash = squash
         self.form = form
+        self.noisy_input = bool(noisy_input)
         self.register_buffer("u_max", torch.as_tensor(u_max, dtype=torch.float64).expand(action_dim).clone())
         self.centres = torch.nn.Parameter(centres.clone())
         self.weights = torch.nn.Parameter(
             0.1 * torch.randn(num_basis, action_dim, generator=generator, dtype=torch.float64)
         )
-        self.log_lengthscales = torch.nn.Parameter(torch.zeros(input_dim, dtype=torch.float64))
+        self.log_lengthscales = torch.nn.Parameter(torch.log(lengthscales))
         if form != "weights":
             signal, noise = torch.zeros((), dtype=torch.float64), torch.tensor(math.log(0.01), dtype=torch.float64)
             if form == "pseudo":

@@ -3,7 +3,9 @@
 One step, for ``s_t ~ N(μ_t, Σ_t)``:
 
 1. augment the angles with sin/cos (exact moments, :func:`~fleet_rl.pilco.transforms.trig_moments`);
-2. action moments from the RBF policy and squashing, with their cross-covariance with the state;
+2. action moments from the RBF policy and squashing, with their cross-covariance with the state
+   (for a policy with ``noisy_input``, from the state with half the GP's noise variances added, as
+   pilco-matlab's ``propagate.m`` does);
 3. the joint Gaussian of the GP input ``x = [selected augmented dims, u]``;
 4. moment matching through the GP of the chosen agent gives ``Δ``;
 5. ``μ_{t+1} = μ_t + μ_Δ``, ``Σ_{t+1} = Σ_t + Σ_Δ + Cov[s, Δ] + Cov[s, Δ]^T``.
@@ -153,6 +155,17 @@ def _augment(spec: TaskSpec, mean, cov) -> _Joint:
     return joint
 
 
+def _policy_input_noise(policy, gp, spec: TaskSpec) -> torch.Tensor | None:
+    """``[S, S]`` covariance added to the state the policy sees: half the GP's noise variances, or ``None``."""
+    if not getattr(policy, "noisy_input", False):
+        return None
+    nv = gp.terms.noise_var
+    if nv is None or nv.shape != (spec.state_dim,):
+        got = None if nv is None else tuple(nv.shape)
+        raise ValueError(f"a noisy-input policy needs the GP's {spec.state_dim} noise variances, got shape {got}")
+    return torch.diag(0.5 * nv)
+
+
 def _bad_outputs(mean: torch.Tensor, cov: torch.Tensor) -> list[int]:
     """State dimensions whose mean ``[B, S]`` or covariance ``[B, S, S]`` entries are not finite."""
     bad = ~torch.isfinite(mean).all(0) | ~torch.isfinite(cov).all(0).all(0)
@@ -206,6 +219,7 @@ def rollout(
     pol_idx = _index(spec.policy_inputs)
     gp = prepare(gp)
     pol_prep = policy.prepared() if hasattr(policy, "prepared") else None
+    input_noise = _policy_input_noise(policy, gp, spec)
     means, covs, rewards = [mean], [cov], []
 
     def step(t: int, mean: torch.Tensor, cov: torch.Tensor):
@@ -218,8 +232,10 @@ def rollout(
             r = expected_saturating_reward(pm, pc, spec.target, spec.reward_width)
         if t == horizon:
             return r, None, None
+        seen = joint if input_noise is None else _augment(spec, mean, cov + input_noise)
         try:
-            um, us, uv = policy.moments(*joint.marginal(pol_idx), pol_prep)
+            # with input noise, uv = S_noisy^{-1} Cov_noisy[in, u], appended to the latent joint
+            um, us, uv = policy.moments(*seen.marginal(pol_idx), pol_prep)
         except MomentMatchingError as err:
             raise _failure(t, mean, cov, "policy input", err) from None
         joint.append(pol_idx, um, us, uv)
