@@ -35,11 +35,12 @@ from fleet_rl.fleet.agents import task_spec
 from fleet_rl.fleet.checkpoint import save_state  # atomic
 from fleet_rl.pilco.loop import pilco
 from fleet_rl.pilco.policy import FORMS
+from fleet_rl.pilco.search import METHODS
 
 log = logging.getLogger(__name__)
 
 # flags added after checkpoints were committed: at these values they are left out of the settings
-_ADDED_DEFAULTS = {"trig_lengthscale": 1.0, "noisy_input": False}
+_ADDED_DEFAULTS = {"trig_lengthscale": 1.0, "noisy_input": False, "method": "lbfgs"}
 
 
 def main(argv=None) -> None:
@@ -61,6 +62,12 @@ def main(argv=None) -> None:
     parser.add_argument("--num-basis", type=int, default=10, help="RBF policy basis functions (the paper: 10)")
     parser.add_argument("--squash", choices=["sin", "gsat"], default="sin")
     parser.add_argument("--policy-form", choices=list(FORMS), default="weights")
+    parser.add_argument(
+        "--method",
+        choices=list(METHODS),
+        default="lbfgs",
+        help="policy search: torch's L-BFGS, pilco-matlab's minimize (BFGS; --iterations counts line searches), adam",
+    )
     parser.add_argument(
         "--unit-steps", action="store_true", help="L-BFGS line searches start at the full step after the first"
     )
@@ -114,6 +121,7 @@ def main(argv=None) -> None:
             squash=args.squash,
             policy_form=args.policy_form,
             unit_steps=args.unit_steps,
+            method=args.method,
             trig_lengthscale=args.trig_lengthscale,
             noisy_input=args.noisy_input,
             resume=resume,

@@ -174,13 +174,14 @@ def test_nan_in_rollout_raises_with_step():
         optimise_policy(pol, gp, spec, horizon=4, iterations=2, progress=False)
 
 
-def test_policy_search_improves_expected_return():
+@pytest.mark.parametrize("method", ["lbfgs", "minimize"])
+def test_policy_search_improves_expected_return(method):
     spec = TaskSpec.pendulum()
     gp = _toy_gp(spec)
     pol = RBFPolicy(3, 1, u_max=2.5, generator=torch.Generator().manual_seed(0))
     with torch.no_grad():
         before = expected_return(pol, gp, spec, 10).item()
-    after = optimise_policy(pol, gp, spec, horizon=10, iterations=10, progress=False)
+    after = optimise_policy(pol, gp, spec, horizon=10, iterations=10, progress=False, method=method)
     with torch.no_grad():
         assert abs(expected_return(pol, gp, spec, 10).item() - after) < 1e-12
     assert after >= before
@@ -324,7 +325,8 @@ def test_unit_steps_search_improves_within_its_evaluation_budget(monkeypatch):
     assert values[True] >= values[False] - 1e-3
 
 
-def test_search_steps_back_when_a_trial_point_breaks_the_policy_cholesky():
+@pytest.mark.parametrize("method", ["lbfgs", "minimize"])
+def test_search_steps_back_when_a_trial_point_breaks_the_policy_cholesky(method):
     """A line-search trial point where the pseudo-form policy's kernel matrix is not positive
     definite is rejected like a failed rollout (it crashed the search before); at the start it raises."""
     from fleet_rl.models.moments import MomentMatchingError
@@ -346,10 +348,10 @@ def test_search_steps_back_when_a_trial_point_breaks_the_policy_cholesky():
     pol = Fragile({2, 3}, 3, 1, **kw)  # the first two trial points fail
     with torch.no_grad():
         start = expected_return(RBFPolicy(3, 1, **{**kw, "generator": torch.Generator().manual_seed(0)}), gp, spec, 6)
-    best = optimise_policy(pol, gp, spec, horizon=6, iterations=5, progress=False)
+    best = optimise_policy(pol, gp, spec, horizon=6, iterations=5, progress=False, method=method)
     assert pol.calls > 3 and best >= start.item()
     with pytest.raises(MomentMatchingError, match="positive definite"):
-        optimise_policy(Fragile({1}, 3, 1, **kw), gp, spec, horizon=6, iterations=5, progress=False)
+        optimise_policy(Fragile({1}, 3, 1, **kw), gp, spec, horizon=6, iterations=5, progress=False, method=method)
 
 
 def _noisy_input_case():

@@ -72,6 +72,7 @@ class PolicyForm(str, Enum):
 
 class Method(str, Enum):
     lbfgs = "lbfgs"
+    minimize = "minimize"  # pilco-matlab's minimize.m: BFGS, iterations = line searches
     adam = "adam"
 
 

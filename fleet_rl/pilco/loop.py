@@ -135,6 +135,7 @@ def pilco(
     squash: str = "sin",
     policy_form: str = "weights",
     unit_steps: bool = False,
+    method: str = "lbfgs",
     trig_lengthscale: float = 1.0,
     noisy_input: bool = False,
     resume: dict | None = None,
@@ -148,7 +149,8 @@ def pilco(
             freshly initialised policies as well and keep the best (0: never).
         squash, policy_form, trig_lengthscale, noisy_input: the policy's squashing,
             parametrisation, initial sin/cos length-scale and noisy-input flag (:func:`make_policy`).
-        unit_steps: :func:`~fleet_rl.pilco.search.optimise_policy`'s line-search start.
+        unit_steps, method: :func:`~fleet_rl.pilco.search.optimise_policy`'s line-search start
+            and optimiser (``"lbfgs"``, ``"minimize"``: pilco-matlab's BFGS, or ``"adam"``).
         on_episode: called after every finished episode (the random one included) with a snapshot
             of everything the loop needs to go on (episodes, rows, policy, RNG states; picklable).
         resume: such a snapshot: the loop continues after its episode, and the rows equal an
@@ -205,6 +207,7 @@ def pilco(
             iterations=iterations,
             progress=progress,
             unit_steps=unit_steps,
+            method=method,
         )
         t2 = time.perf_counter()
         data.append(run_episode(env, spec, horizon, policy, rng, seed + k))

@@ -14,9 +14,12 @@ from tqdm.auto import tqdm
 
 from fleet_rl._checks import finite_grads, reject_trial_point
 from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms
+from fleet_rl.pilco.minimize import EvaluationFailed, bfgs_minimize
 from fleet_rl.pilco.rollout import RolloutError, TaskSpec, rollout
 
-__all__ = ["expected_return", "optimise_policy", "optimise_with_restarts"]
+__all__ = ["expected_return", "optimise_policy", "optimise_with_restarts", "METHODS"]
+
+METHODS = ("lbfgs", "minimize", "adam")
 
 
 def expected_return(policy, gp: PredictiveTerms, spec: TaskSpec, horizon: int) -> torch.Tensor:
@@ -60,6 +63,10 @@ def optimise_policy(
             ``lbfgs_lr`` times the step, so each iteration costs at least two rollouts and a round
             ends on its evaluation limit sooner. The cart-pole experiments use ``True`` (README).
 
+    ``method="minimize"`` is pilco-matlab's ``minimize.m`` (:mod:`fleet_rl.pilco.minimize`): BFGS
+    with at most ``iterations`` line searches of at most 30 rollouts each, its first trial step at
+    most unit length in parameter space; ``lbfgs_lr`` and ``unit_steps`` do not apply.
+
     Returns:
         the best expected return found; the policy is left at the best parameters.
     """
@@ -74,8 +81,13 @@ def optimise_policy(
     show = sys.stderr.isatty() if progress is None else progress
     bar = tqdm(total=None, desc="policy search", leave=False, disable=not show)
 
+    opt = None  # the torch optimiser (none for "minimize")
+
     def closure():
-        opt.zero_grad()
+        if opt is not None:
+            opt.zero_grad()
+        else:
+            policy.zero_grad()
         try:
             value = expected_return(policy, gp, spec, horizon)
             (-value).backward()
@@ -86,6 +98,8 @@ def optimise_policy(
                 raise  # the starting point itself is broken: say so instead of optimising
             # a line-search trial step left the region where the rollout (or its gradient) is finite,
             # or where the pseudo-form policy's kernel matrix is positive definite
+            if opt is None:
+                raise EvaluationFailed from None  # minimize halves the step
             return reject_trial_point(opt)
         best["evaluated"] += 1
         if value.item() > best["value"]:
@@ -129,16 +143,31 @@ def optimise_policy(
                 remaining -= max(1, done)
                 failures = failures + 1 if best["value"] <= before else 0
                 policy.load_state_dict(best["state"])
+        elif method == "minimize":
+            _run_minimize(policy, params, closure, iterations)
         elif method == "adam":
             opt = torch.optim.Adam(params, lr=lr)
             for _ in range(iterations):
                 opt.step(closure)
         else:
-            raise ValueError(f"method must be 'lbfgs' or 'adam', got {method!r}")
+            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     finally:
         bar.close()
     policy.load_state_dict(best["state"])
     return best["value"]
+
+
+def _run_minimize(policy, params: list[torch.Tensor], closure, line_searches: int) -> None:
+    """:func:`~fleet_rl.pilco.minimize.bfgs_minimize` of ``closure``'s ``-V`` over the flattened ``params``."""
+    from torch.nn.utils import parameters_to_vector, vector_to_parameters
+
+    def fun(x: torch.Tensor):
+        with torch.no_grad():
+            vector_to_parameters(x, params)
+        loss = closure()  # raises EvaluationFailed where the rollout or the policy's Cholesky fails
+        return float(loss.detach()), torch.cat([p.grad.reshape(-1) for p in params]).clone()
+
+    bfgs_minimize(fun, parameters_to_vector(params).detach().clone(), line_searches)
 
 
 def optimise_with_restarts(
