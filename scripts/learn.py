@@ -48,7 +48,12 @@ def main(argv=None) -> None:
     parser.add_argument("env", choices=sorted(ENV_IDS))
     parser.add_argument("--seeds", type=int, nargs="+", default=list(range(10)))
     parser.add_argument("--episodes", type=int, default=7)
-    parser.add_argument("--iterations", type=int, default=None, help="L-BFGS cap (default 75 / 150 as PILCO)")
+    parser.add_argument(
+        "--iterations",
+        type=int,
+        default=None,
+        help="L-BFGS iterations or minimize line searches (default 75 / 150 as PILCO)",
+    )
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument(
         "--restarts", type=int, default=0, help="fresh policies tried when the search ends on a plateau"

@@ -64,6 +64,8 @@ def _chains(tmp: Path) -> dict[str, list[tuple[str, list[str]]]]:
             run("bad_horizon", "+experiment=naive", "horizon=0"),
             run("bad_key", "+experiment=naive", "horizn=5"),
             run("bad_type", "+experiment=naive", "episodes=seven"),
+            run("bad_lengthscale", "+experiment=naive", "policy.trig_lengthscale=0"),
+            run("bad_method", "+experiment=naive", "optim.method=bfgs"),
         ],
     }
 
@@ -183,6 +185,8 @@ def test_finished_run_is_skipped(runs):
         ("bad_horizon", "horizon must be an integer >= 1, got 0"),
         ("bad_key", "'horizn'"),
         ("bad_type", "'seven'"),
+        ("bad_lengthscale", "policy.trig_lengthscale must be > 0, got 0"),
+        ("bad_method", "'bfgs'"),
     ],
 )
 def test_bad_input_exits_with_one_line(runs, name, message):

@@ -158,7 +158,8 @@ def test_config_couplings_are_the_models():
 
 
 def test_keys_added_at_their_old_behaviour_keep_the_config_hash():
-    """Run directories written before ``policy.form`` or ``optim.unit_steps`` existed still resume."""
+    """Run directories written before ``policy.form``, ``optim.unit_steps``, ``policy.trig_lengthscale``
+    or ``policy.noisy_input`` existed still resume."""
     from omegaconf import OmegaConf
 
     from fleet_rl.fleet.checkpoint import config_hash
@@ -170,6 +171,10 @@ def test_keys_added_at_their_old_behaviour_keep_the_config_hash():
     old = OmegaConf.merge(old, {"optim": {"iterations": 75}})
     assert config_hash(OmegaConf.merge(old, {"optim": {"unit_steps": False}})) == config_hash(old)
     assert config_hash(OmegaConf.merge(old, {"optim": {"unit_steps": True}})) != config_hash(old)
+    same = {"policy": {"trig_lengthscale": 1.0, "noisy_input": False}}
+    assert config_hash(OmegaConf.merge(old, same)) == config_hash(old)
+    assert config_hash(OmegaConf.merge(old, {"policy": {"trig_lengthscale": 0.7}})) != config_hash(old)
+    assert config_hash(OmegaConf.merge(old, {"policy": {"noisy_input": True}})) != config_hash(old)
 
 
 def test_learn_script_keeps_rows_of_other_processes(tmp_path):

@@ -72,3 +72,18 @@ def test_cubic_step_is_the_minimum_of_the_cubic_fit_within_its_range(extrapolati
     z = _cubic_minimiser(x, f(x) - f(0.0), s(0.0), s(x), extrapolating)
     assert z == pytest.approx(math.sqrt(2))
     assert _cubic_minimiser(1.0, 0.0, -1.0, -1.0, True) == 5.0  # a line: the longest extrapolation
+
+
+def test_line_search_that_runs_out_on_failures_keeps_the_better_bracket_end():
+    """minimize.m ends such a search on the better of its bracket's ends, not on its start."""
+    from fleet_rl.pilco.minimize import _LineSearch
+
+    def fun(x):  # (x - 1)^2, undefined on 0 < x < 1.7
+        if 0 < float(x) < 1.7:
+            raise EvaluationFailed
+        return float((x - 1) ** 2), 2 * (x - 1)
+
+    x0 = torch.zeros(1, dtype=torch.float64)
+    f0, g0 = fun(x0)
+    point, ok = _LineSearch(fun, x0, f0, g0, -g0, max_evals=6).run(0.9)  # first trial at x = 1.8
+    assert not ok and point.a == 0.9 and point.f == pytest.approx(0.64)

@@ -419,6 +419,6 @@ def test_policy_length_scales_start_where_asked():
 
     spec = TaskSpec.cartpole()
     pol = make_policy(spec, 10, torch.Generator().manual_seed(0), trig_lengthscale=0.7)
-    torch.testing.assert_close(torch.exp(pol.log_lengthscales.detach()), _t([1.0, 1.0, 1.0, 0.7, 0.7]))
+    assert torch.exp(pol.log_lengthscales.detach()).tolist() == pytest.approx([1.0, 1.0, 1.0, 0.7, 0.7], rel=1e-15)
     with pytest.raises(ValueError, match="lengthscales"):
         RBFPolicy(2, lengthscales=_t([1.0, -1.0]))

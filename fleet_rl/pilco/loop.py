@@ -92,7 +92,9 @@ def make_policy(
     s = spec.start_mean + torch.randn(num_basis, spec.state_dim, generator=generator, dtype=torch.float64) @ chol.T
     centres = augment_state(s, spec.angles)[:, list(spec.policy_inputs)]
     trig = set(range(spec.state_dim, spec.aug_dim))
-    lengthscales = torch.tensor([trig_lengthscale if i in trig else 1.0 for i in spec.policy_inputs])
+    lengthscales = torch.tensor(
+        [trig_lengthscale if i in trig else 1.0 for i in spec.policy_inputs], dtype=torch.float64
+    )
     return RBFPolicy(
         len(spec.policy_inputs),
         1,
@@ -102,7 +104,7 @@ def make_policy(
         centres,
         generator,
         str(getattr(form, "value", form)),
-        lengthscales.double(),
+        lengthscales,
         noisy_input,
     )
 

@@ -16,6 +16,10 @@ distinguish it from ``torch.optim.LBFGS``:
   towards the last good point and tries again;
 * a failed line search is tolerated once; two in a row end the search.
 
+Two guards against rounding that ``minimize.m`` does without: a direction that is not downhill
+restarts from steepest descent, and an update with ``tᵀy <= 0`` is skipped (under the line
+search's conditions ``tᵀy > 0`` holds in exact arithmetic).
+
 References:
     C. E. Rasmussen. minimize.m (2011), distributed with pilco-matlab (``util/minimize.m``).
     J. Nocedal and S. J. Wright. Numerical Optimization, 2nd ed., 2006, §3.5 and §6.1.
@@ -122,9 +126,8 @@ class _LineSearch:
                 break
             a = p1.a + _cubic_minimiser(p3.a - p1.a, p3.f - p1.f, p1.s, p3.s, extrapolating=False)
             p2 = self._evaluate(a, p1.a)
-            if not p2.finite:  # the budget ran out on failures: stay at the last good point
+            if not p2.finite:  # the budget ran out on failures: the loop ends on the better of p1, p3
                 p2 = p1
-                break
             cond = self._condition(p2)
             if (cond > -1 and p2.s > 0) or cond < -1:
                 p3 = p2
@@ -149,7 +152,8 @@ def bfgs_minimize(
         max_evals: evaluations per line search (``opt.MFEPLS``).
 
     Returns:
-        ``(x [P], f)``: the last accepted point (every accepted point has ``f <= f(x0)``).
+        ``(x [P], f)``: where the last line search ended (``f <= f(x0)``; after a failed line
+        search that point need not satisfy the Wolfe–Powell conditions, as in ``minimize.m``).
     """
     f, g = fun(x0)
     if not (math.isfinite(f) and bool(torch.isfinite(g).all())):

@@ -51,7 +51,7 @@ def optimise_policy(
             often as the iterations it has left; a round that ends on that limit, or on a failed
             line search, is followed by a fresh round from the best point, so one search can
             evaluate about twice as often as ``iterations`` in all.
-        method: ``"lbfgs"`` (strong-Wolfe line search) or ``"adam"``.
+        method: ``"lbfgs"`` (strong-Wolfe line search), ``"minimize"`` (below) or ``"adam"``.
         progress: show a progress bar (default: only when stderr is a terminal).
         lbfgs_lr: L-BFGS's initial step scale. torch's first step has length ``lr`` whatever the
             gradient's size; far from the target the saturating reward is flat, and a unit first
