@@ -1,11 +1,14 @@
 # @package _global_
 # pilco-matlab's cart-pole scenario where the paper is silent (README, "Cart-pole settings"):
-# pseudo-input policy with gSat squashing, PILCO's 150-iteration budget, unit line-search starts.
+# its congp policy with gSat squashing, sin/cos length-scales starting at 0.7 and the policy
+# planned on noisy inputs (propagate.m), and its minimize.m BFGS with 150 line searches.
 # Used by the three cart-pole experiments (and through them by the fleet agents' pre-training).
 policy:
-  form: pseudo
+  form: congp
   squash: gsat
+  trig_lengthscale: 0.7
+  noisy_input: true
 
 optim:
-  iterations: 150   # PILCO's cart-pole budget
-  unit_steps: true
+  method: minimize
+  iterations: 150   # PILCO's cart-pole budget (line searches)

@@ -61,7 +61,7 @@ def optimise_policy(
             the later line searches at the full quasi-Newton step, as L-BFGS is designed to. With
             ``False`` (the default, what Figures 1 and 2 ran) every line search starts at
             ``lbfgs_lr`` times the step, so each iteration costs at least two rollouts and a round
-            ends on its evaluation limit sooner. The cart-pole experiments use ``True`` (README).
+            ends on its evaluation limit sooner (the cart-pole experiments now use ``"minimize"``).
 
     ``method="minimize"`` is pilco-matlab's ``minimize.m`` (:mod:`fleet_rl.pilco.minimize`): BFGS
     with at most ``iterations`` line searches of at most 30 rollouts each, its first trial step at
