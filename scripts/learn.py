@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import time
 from pathlib import Path
 
@@ -33,6 +32,7 @@ from fleet_rl._malloc import keep_freed_memory
 from fleet_rl.envs.fleet import ENV_IDS
 from fleet_rl.fleet.agents import task_spec
 from fleet_rl.fleet.checkpoint import save_state  # atomic
+from fleet_rl.fleet.results import atomic_write_text
 from fleet_rl.pilco.loop import pilco
 from fleet_rl.pilco.policy import FORMS
 from fleet_rl.pilco.search import METHODS
@@ -180,9 +180,7 @@ def _save_seed(path, frame: pd.DataFrame, seed: int) -> pd.DataFrame:
     current = pd.read_csv(path) if path.exists() else pd.DataFrame(columns=frame.columns)
     current = current[current["seed"] != seed]
     table = pd.concat([current, frame], ignore_index=True).sort_values(["seed", "episode"], kind="stable")
-    tmp = path.with_suffix(f".{os.getpid()}.tmp")
-    table.to_csv(tmp, index=False)
-    os.replace(tmp, path)
+    atomic_write_text(path, table.to_csv(index=False))
     return table
 
 
