@@ -3,8 +3,8 @@
     python scripts/learn.py pendulum --seeds 0 1 2 3 4 5 6 7 8 9
     python scripts/learn.py cartpole --seeds 0 1 2 --iterations 150
     # pilco-matlab's cart-pole scenario, as the cart-pole experiments run it (README, "Cart-pole settings")
-    python scripts/learn.py cartpole --restarts 3 --policy-form pseudo --squash gsat --unit-steps \
-        --reward-width 0.35355339 --out results/pilco_matlab
+    python scripts/learn.py cartpole --restarts 3 --policy-form congp --squash gsat --method minimize \
+        --trig-lengthscale 0.7 --noisy-input --reward-width 0.35355339 --out results/pilco_matlab_minimize
 
 Writes ``results/learning_<env>.csv`` (one row per seed and episode; rows of finished seeds are kept)
 and, while a seed runs, ``learning_<env>.seed<k>.ckpt`` after every finished episode, so that an
@@ -40,6 +40,7 @@ from fleet_rl.pilco.search import METHODS
 log = logging.getLogger(__name__)
 
 # flags added after checkpoints were committed: at these values they are left out of the settings
+# (the same rule as fleet_rl.fleet.checkpoint's _ADDED_DEFAULTS for the Hydra config hash)
 _ADDED_DEFAULTS = {"trig_lengthscale": 1.0, "noisy_input": False, "method": "lbfgs"}
 
 

@@ -157,6 +157,15 @@ def test_config_couplings_are_the_models():
     assert [c.value for c in Coupling] == list(COUPLINGS)
 
 
+def test_config_enums_list_what_the_library_accepts():
+    from fleet_rl.fleet.config import Method, PolicyForm
+    from fleet_rl.pilco.policy import FORMS
+    from fleet_rl.pilco.search import METHODS
+
+    assert sorted(m.value for m in Method) == sorted(METHODS)
+    assert sorted(f.value for f in PolicyForm) == sorted(FORMS)
+
+
 def test_keys_added_at_their_old_behaviour_keep_the_config_hash():
     """Run directories written before ``policy.form``, ``optim.unit_steps``, ``policy.trig_lengthscale``
     or ``policy.noisy_input`` existed still resume."""

@@ -136,7 +136,7 @@ class OptimConfig:
     """Policy search (:func:`fleet_rl.pilco.search.optimise_policy`)."""
 
     method: Method = Method.lbfgs
-    iterations: int = 75
+    iterations: int = 75  # L-BFGS iterations; line searches for method=minimize; Adam steps
     lr: float = 0.01
     restarts: int = 3  # fresh policies tried when a search ends on the reward's plateau
     plateau: float = 0.01  # the expected return below which a search counts as stuck

@@ -46,11 +46,11 @@ def optimise_policy(
         policy: the :class:`~fleet_rl.pilco.policy.RBFPolicy` to optimise.
         gp: predictive terms of the agent whose process the policy is optimised through.
         spec: the task; horizon: planning horizon ``H``.
-        iterations: L-BFGS iteration cap over all rounds (PILCO: 75 pendulum, 150 cart-pole) or
-            Adam steps. A round (one L-BFGS history) may evaluate the rollout at most 1.5 times as
-            often as the iterations it has left; a round that ends on that limit, or on a failed
-            line search, is followed by a fresh round from the best point, so one search can
-            evaluate about twice as often as ``iterations`` in all.
+        iterations: L-BFGS iteration cap over all rounds (PILCO: 75 pendulum, 150 cart-pole),
+            ``minimize`` line searches, or Adam steps. A round (one L-BFGS history) may evaluate
+            the rollout at most 1.5 times as often as the iterations it has left; a round that
+            ends on that limit, or on a failed line search, is followed by a fresh round from the
+            best point, so one search can evaluate about twice as often as ``iterations`` in all.
         method: ``"lbfgs"`` (strong-Wolfe line search), ``"minimize"`` (below) or ``"adam"``.
         progress: show a progress bar (default: only when stderr is a terminal).
         lbfgs_lr: L-BFGS's initial step scale. torch's first step has length ``lr`` whatever the
@@ -65,7 +65,7 @@ def optimise_policy(
 
     ``method="minimize"`` is pilco-matlab's ``minimize.m`` (:mod:`fleet_rl.pilco.minimize`): BFGS
     with at most ``iterations`` line searches of at most 30 rollouts each, its first trial step at
-    most unit length in parameter space; ``lbfgs_lr`` and ``unit_steps`` do not apply.
+    most unit length in parameter space; ``lr``, ``lbfgs_lr`` and ``unit_steps`` do not apply.
 
     Returns:
         the best expected return found; the policy is left at the best parameters.
