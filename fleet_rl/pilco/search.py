@@ -10,6 +10,7 @@ import sys
 from collections.abc import Callable
 
 import torch
+from torch.nn.utils import parameters_to_vector, vector_to_parameters
 from tqdm.auto import tqdm
 
 from fleet_rl._checks import finite_grads, reject_trial_point
@@ -84,10 +85,7 @@ def optimise_policy(
     opt = None  # the torch optimiser (none for "minimize")
 
     def closure():
-        if opt is not None:
-            opt.zero_grad()
-        else:
-            policy.zero_grad()
+        policy.zero_grad()  # every trained parameter is the policy's
         try:
             value = expected_return(policy, gp, spec, horizon)
             (-value).backward()
@@ -144,7 +142,7 @@ def optimise_policy(
                 failures = failures + 1 if best["value"] <= before else 0
                 policy.load_state_dict(best["state"])
         elif method == "minimize":
-            _run_minimize(policy, params, closure, iterations)
+            _run_minimize(params, closure, iterations)
         elif method == "adam":
             opt = torch.optim.Adam(params, lr=lr)
             for _ in range(iterations):
@@ -157,9 +155,8 @@ def optimise_policy(
     return best["value"]
 
 
-def _run_minimize(policy, params: list[torch.Tensor], closure, line_searches: int) -> None:
+def _run_minimize(params: list[torch.Tensor], closure, line_searches: int) -> None:
     """:func:`~fleet_rl.pilco.minimize.bfgs_minimize` of ``closure``'s ``-V`` over the flattened ``params``."""
-    from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
     def fun(x: torch.Tensor):
         with torch.no_grad():
