@@ -8,7 +8,9 @@ python scripts/bench.py refit CKPT # fit convergence: a learn.py checkpoint's da
 Each n of ``moments`` runs in a fresh process, so the peak memory it prints belongs to that n alone
 (the resident set of the process, libraries included; the imports alone are printed first), and
 each n runs twice by default: with the heap setting the entry points use
-(:func:`fleet_rl._malloc.keep_freed_memory`) and with glibc's default (``--allocator``).
+(:func:`fleet_rl._malloc.keep_freed_memory`) and with glibc's default (``--allocator``). With the
+first allocator it also times the rollout through ``torch.compile`` (``rollout(compile=True)``,
+what ``optim.compile=true`` runs), after the compilation, whose time it prints.
 """
 
 from __future__ import annotations
@@ -136,11 +138,12 @@ def _synthetic_gp(agents: int, n: int, inputs: int, outputs: int) -> DependentGP
     )
 
 
-def _moments_at(n: int, threads: int, horizon: int, repeats: int, allocator: str) -> list[str]:
+def _moments_at(n: int, threads: int, horizon: int, repeats: int, allocator: str, compiled: bool) -> list[str]:
     """Time moment matching and a rollout's forward+backward at ``n`` training points (one process).
 
     ``allocator="keep"`` applies :func:`fleet_rl._malloc.keep_freed_memory` first, as the entry
-    points do; ``"default"`` leaves glibc's defaults.
+    points do; ``"default"`` leaves glibc's defaults. ``compiled`` also times the rollout with
+    ``compile=True`` (:func:`fleet_rl.pilco.rollout.compiled_advance`), after its compilation.
     """
     from fleet_rl._malloc import keep_freed_memory
     from fleet_rl.models.moments import moment_match, prepare
@@ -166,18 +169,24 @@ def _moments_at(n: int, threads: int, horizon: int, repeats: int, allocator: str
             fwd = _timed(lambda terms=terms, m=m, s=s: moment_match(terms, m, s), repeats)
         pol = RBFPolicy(len(spec.policy_inputs), 1, spec.u_max, 10, generator=g)
 
-        def fwd_bwd(pol=pol, terms=terms):
+        def fwd_bwd(pol=pol, terms=terms, compile=False):
             pol.zero_grad()
-            r, _, _ = rollout(pol, terms, spec, h)
+            r, _, _ = rollout(pol, terms, spec, h, compile=compile)
             r.sum().backward()
 
         fb = _timed(fwd_bwd, max(1, repeats // 2))
         size = f"M={terms.terms.inputs.shape[0]}" if sparse else "full"
-        lines.append(
+        line = (
             f"  n={n:5d} {label:6s} ({size}, {allocator} allocator): moment matching forward {fwd * 1e3:7.2f} ms/step; "
-            f"rollout forward+backward {fb / h * 1e3:7.2f} ms/step ({h} steps); "
-            f"peak RSS of this process {_peak_rss_mb():.0f} MB"
+            f"rollout forward+backward {fb / h * 1e3:7.2f} ms/step ({h} steps)"
         )
+        if compiled:
+            t0 = time.perf_counter()
+            fwd_bwd(compile=True)  # compiles (the first time in this process)
+            first = time.perf_counter() - t0
+            fbc = _timed(lambda: fwd_bwd(compile=True), max(1, repeats // 2))
+            line += f", compiled {fbc / h * 1e3:7.2f} ms/step (first call {first:.0f} s)"
+        lines.append(line + f"; peak RSS of this process {_peak_rss_mb():.0f} MB")
     return lines
 
 
@@ -197,7 +206,8 @@ def bench_moments(args) -> None:
     for n in args.n:
         for allocator in allocators:
             with ProcessPoolExecutor(1, mp_context=spawn) as pool:  # a fresh process per n and allocator
-                job = pool.submit(_moments_at, n, args.threads, args.horizon, args.repeats, allocator)
+                compiled = args.compiled and allocator == allocators[0]
+                job = pool.submit(_moments_at, n, args.threads, args.horizon, args.repeats, allocator, compiled)
                 for line in job.result():
                     print(line, flush=True)
     print(
@@ -304,6 +314,12 @@ def main(argv=None) -> None:
     )
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument(
+        "--no-compiled",
+        dest="compiled",
+        action="store_false",
+        help="skip the torch.compile'd rollout (timed with the first allocator, after compiling)",
+    )
     p.set_defaults(func=bench_moments)
     p = sub.add_parser("batch", help="pendulum rollouts: B=1 against a batch")
     p.add_argument("--n", type=int, nargs="+", default=[80, 240, 560])

@@ -41,7 +41,7 @@ log = logging.getLogger(__name__)
 
 # flags added after checkpoints were committed: at these values they are left out of the settings
 # (the same rule as fleet_rl.fleet.checkpoint's _ADDED_DEFAULTS for the Hydra config hash)
-_ADDED_DEFAULTS = {"trig_lengthscale": 1.0, "noisy_input": False, "method": "lbfgs"}
+_ADDED_DEFAULTS = {"trig_lengthscale": 1.0, "noisy_input": False, "method": "lbfgs", "compile": False}
 
 
 def main(argv=None) -> None:
@@ -84,6 +84,11 @@ def main(argv=None) -> None:
         "--noisy-input",
         action="store_true",
         help="plan with half the GP noise variance added to the state the policy sees (pilco-matlab's propagate.m)",
+    )
+    parser.add_argument(
+        "--compile",
+        action="store_true",
+        help="torch.compile the rollout steps (the same search to rounding; about 30 s to compile)",
     )
     parser.add_argument(
         "--reward-width", type=float, default=None, help="w of exp(-d^2/w^2) (default: the paper's 0.5)"
@@ -130,6 +135,7 @@ def main(argv=None) -> None:
             method=args.method,
             trig_lengthscale=args.trig_lengthscale,
             noisy_input=args.noisy_input,
+            compile=args.compile,
             resume=resume,
             on_episode=save,
         )

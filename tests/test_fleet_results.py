@@ -184,6 +184,26 @@ def test_keys_added_at_their_old_behaviour_keep_the_config_hash():
     assert config_hash(OmegaConf.merge(old, same)) == config_hash(old)
     assert config_hash(OmegaConf.merge(old, {"policy": {"trig_lengthscale": 0.7}})) != config_hash(old)
     assert config_hash(OmegaConf.merge(old, {"policy": {"noisy_input": True}})) != config_hash(old)
+    assert config_hash(OmegaConf.merge(old, {"optim": {"compile": False}})) == config_hash(old)
+    assert config_hash(OmegaConf.merge(old, {"optim": {"compile": True}})) != config_hash(old)
+
+
+def test_compile_key_at_false_keeps_the_pretraining_cache_key():
+    """The committed pre-training cache entries were written before ``optim.compile`` existed."""
+    from omegaconf import OmegaConf
+
+    from fleet_rl.fleet.pretrain import pretrain_key
+    from fleet_rl.fleet.runner import build_plan
+
+    keys = {}
+    for value in ("false", "true"):
+        cfg = _compose("+experiment=all_agents", "seed=0", "cache_dir=cache", f"optim.compile={value}")
+        base = build_plan(cfg).base
+        keys[value] = pretrain_key(cfg, base, 1)
+        before = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True, enum_to_str=True))
+        del before.optim["compile"]  # the config as it was before the key existed
+        keys["before"] = pretrain_key(before, base, 1)
+    assert keys["false"] == keys["before"] != keys["true"]
 
 
 def test_learn_script_keeps_rows_of_other_processes(tmp_path):

@@ -24,6 +24,7 @@ from fleet_rl.pilco.loop import Episode
 __all__ = [
     "CHECKPOINT",
     "config_hash",
+    "drop_added_defaults",
     "stable_hash",
     "save_state",
     "load_state",
@@ -47,6 +48,7 @@ _ADDED_DEFAULTS = {
     ("optim", "unit_steps"): False,
     ("policy", "trig_lengthscale"): 1.0,
     ("policy", "noisy_input"): False,
+    ("optim", "compile"): False,
 }
 
 
@@ -61,10 +63,17 @@ def config_hash(cfg: DictConfig) -> str:
     for k in _NOT_RESULTS:
         c.pop(k, None)
     c = OmegaConf.to_container(OmegaConf.create(c), resolve=True)
-    for (group, key), value in _ADDED_DEFAULTS.items():
+    return stable_hash({"format": FORMAT, "config": drop_added_defaults(c, _ADDED_DEFAULTS)})
+
+
+def drop_added_defaults(c: dict, added: dict[tuple[str, str], object]) -> dict:
+    """``c`` (a config as a dict) without the keys ``(group, key)`` of ``added`` that hold the
+    value given there (in place; returned), so that a hash of it does not change when such a key
+    is introduced at the value that reproduces the earlier behaviour."""
+    for (group, key), value in added.items():
         if isinstance(c.get(group), dict) and c[group].get(key) == value:
             del c[group][key]
-    return stable_hash({"format": FORMAT, "config": c})
+    return c
 
 
 def save_state(path: Path, state: dict) -> None:

@@ -25,6 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 from fleet_rl.fleet.agents import FleetEnv
 from fleet_rl.fleet.checkpoint import (
     FORMAT,
+    drop_added_defaults,
     episodes_from_state,
     episodes_to_state,
     load_state,
@@ -40,6 +41,10 @@ __all__ = ["PRETRAIN_VERSION", "pretrain_key", "pretrain_agent", "fleet_samples"
 log = logging.getLogger(__name__)
 
 PRETRAIN_VERSION = 1  # bump when the pre-training procedure changes, to invalidate old cache entries
+
+# keys added after cache entries were committed, at the value that reproduces those entries: at that
+# value they are left out of the key (as fleet_rl.fleet.checkpoint's _ADDED_DEFAULTS for run dirs)
+_ADDED_DEFAULTS = {("optim", "compile"): False}
 
 
 def _container(node) -> dict:
@@ -60,20 +65,19 @@ def _optim_cfg(cfg: DictConfig) -> DictConfig:
 
 def pretrain_key(cfg: DictConfig, fleet: FleetEnv, agent: int) -> str:
     """Hash of everything that determines fleet agent ``agent``'s pre-training samples."""
-    return stable_hash(
-        {
-            "version": PRETRAIN_VERSION,
-            "env": fleet.name,
-            "agent": agent,
-            "params": fleet.params[agent],
-            "seed": int(cfg.seed),
-            "pretrain": _container(cfg.pretrain),
-            "model": _container(_model_cfg(cfg)),
-            "policy": _container(cfg.policy),
-            "optim": _container(_optim_cfg(cfg)),
-            "threads": int(cfg.threads),
-        }
-    )
+    settings = {
+        "version": PRETRAIN_VERSION,
+        "env": fleet.name,
+        "agent": agent,
+        "params": fleet.params[agent],
+        "seed": int(cfg.seed),
+        "pretrain": _container(cfg.pretrain),
+        "model": _container(_model_cfg(cfg)),
+        "policy": _container(cfg.policy),
+        "optim": _container(_optim_cfg(cfg)),
+        "threads": int(cfg.threads),
+    }
+    return stable_hash(drop_added_defaults(settings, _ADDED_DEFAULTS))
 
 
 def pretrain_agent(

@@ -82,6 +82,19 @@ def _check_keys(cfg: DictConfig, schema=Config, prefix: str = "") -> None:
             _check_keys(cfg[key], sub, f"{prefix}{key}.")
 
 
+def _check_compiler() -> None:
+    """``optim.compile=true`` needs the C++ compiler that torch.compile's CPU backend (inductor) calls."""
+    from torch._inductor.cpp_builder import get_cpp_compiler
+
+    try:
+        get_cpp_compiler()
+    except Exception as err:  # inductor's InvalidCxxCompiler, or a failing version probe
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ValueError(
+            f"optim.compile=true needs a C++ compiler for torch.compile ({first}); set CXX or pass optim.compile=false"
+        ) from None
+
+
 def build_plan(cfg: DictConfig) -> ExperimentPlan:
     """Check ``cfg`` and build its environments; raise a one-line ``ValueError`` naming any problem."""
     _check_keys(cfg)
@@ -102,6 +115,8 @@ def build_plan(cfg: DictConfig) -> ExperimentPlan:
         raise ValueError(f"optim.lr must be > 0, got {cfg.optim.lr}")
     if not cfg.policy.trig_lengthscale > 0:
         raise ValueError(f"policy.trig_lengthscale must be > 0, got {cfg.policy.trig_lengthscale}")
+    if cfg.optim.compile:
+        _check_compiler()
 
     agents = [dict(a) for a in OmegaConf.to_container(cfg.env.agents, resolve=True)]
     n = len(agents)

@@ -201,6 +201,7 @@ class Trial:
             lr=s.optim.lr,
             progress=s.progress,
             unit_steps=bool(s.optim.unit_steps),
+            compile=bool(s.optim.compile),
         )
         policy_seconds = time.perf_counter() - t0
         return _Plan(agents, model, corr, predicted, fit_seconds, policy_seconds, chosen, chosen_corr)

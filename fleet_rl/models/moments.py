@@ -27,11 +27,20 @@ References:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import torch
 
-__all__ = ["PredictiveTerms", "moment_match", "prepare", "pair_indices", "MomentMatchingError"]
+__all__ = [
+    "PredictiveTerms",
+    "moment_match",
+    "moment_match_ex",
+    "check_info",
+    "prepare",
+    "pair_indices",
+    "MomentMatchingError",
+]
 
 
 class MomentMatchingError(FloatingPointError):
@@ -73,14 +82,50 @@ def pair_indices(e: int, device=None) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.tensor(a, device=device), torch.tensor(b, device=device)
 
 
+@functools.cache
+def _pairs(e: int) -> tuple[torch.Tensor, torch.Tensor]:
+    return pair_indices(e)
+
+
+def _first_of_pairs(x: torch.Tensor) -> torch.Tensor:
+    """``x[:, pa]`` for ``x [B, E, ...]``: ``[B, P, ...]`` in :func:`pair_indices` order.
+
+    Under :func:`torch.compile`, by slices and expansions instead of an index tensor: their
+    backward passes are slices and sums, where the indexed form's is a scatter-add, which torch
+    2.13's inductor miscompiled on CPU for ``E = 1`` (writing out of bounds). The values are the
+    same bits either way; eagerly the index keeps the gradients' rounding of earlier versions.
+    """
+    e = x.shape[1]
+    if not torch.compiler.is_compiling():
+        return x[:, _pairs(e)[0]]
+    rest = x.shape[2:]
+    parts = [x] + [x[:, i : i + 1].expand(x.shape[0], e - 1 - i, *rest) for i in range(e - 1)]
+    return _cat(parts, 1)
+
+
+def _second_of_pairs(x: torch.Tensor) -> torch.Tensor:
+    """``x[:, pb]`` for ``x [B, E, ...]``: ``[B, P, ...]`` in :func:`pair_indices` order (as ``_first_of_pairs``)."""
+    e = x.shape[1]
+    if not torch.compiler.is_compiling():
+        return x[:, _pairs(e)[1]]
+    return _cat([x] + [x[:, i + 1 :] for i in range(e - 1)], 1)
+
+
 # keep Q for the backward pass when it holds at most this many elements (else recompute it); larger
 # Q are formed in chunks of output pairs of about this many elements, which bounds the memory
 STORE_Q_ELEMENTS = 2_000_000
 
 
 def _pair_chunks(b: int, p: int, n: int) -> list[tuple[int, int]]:
-    """Ranges of pairs ``[start, stop)`` whose ``Q`` hold at most ``STORE_Q_ELEMENTS`` (at least one pair)."""
-    step = max(1, STORE_Q_ELEMENTS // max(1, b * n * n))
+    """Ranges of pairs ``[start, stop)`` whose ``Q`` hold at most ``STORE_Q_ELEMENTS``: all pairs in
+    one chunk if they fit, else halves, quarters, ... down to one pair per chunk.
+
+    The chunk size depends on ``n`` only through comparisons with ``STORE_Q_ELEMENTS``, so that a
+    :func:`torch.compile` d rollout keeps one graph over a range of ``n`` instead of one per ``n``.
+    """
+    step = p
+    while step > 1 and b * step * n * n > STORE_Q_ELEMENTS:
+        step = (step + 1) // 2
     return [(s, min(p, s + step)) for s in range(0, p, step)]
 
 
@@ -181,7 +226,10 @@ def _matvec(q: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     """``q @ w`` for ``q [B, P, n, n]``, ``w [P, n]``: ``[B, P, n]``, one BLAS ``gemv`` per matrix.
 
     (A batched ``bmm`` with one column took about 1.5x as long in a CPU micro-benchmark at n = 400-560.)
+    Under :func:`torch.compile` it is the plain product, which inductor schedules itself.
     """
+    if torch.compiler.is_compiling():
+        return torch.matmul(q, w.unsqueeze(-1)).squeeze(-1)
     b, p, n, _ = q.shape
     out = q.new_empty(b, p, n)
     for i in range(b):
@@ -194,8 +242,11 @@ def _dots(q: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
     """``sum(q ∘ k)`` over the last two dims for ``q [B, P, n, n]``, ``k [P, n, n]``: ``[B, P]``.
 
     One BLAS ``dot`` per matrix, with no ``[n, n]`` temporary (a one-element ``bmm`` took about 3x as
-    long in a CPU micro-benchmark at n = 400-560).
+    long in a CPU micro-benchmark at n = 400-560). Under :func:`torch.compile` it is the plain
+    product and sum, which inductor fuses into one pass without the temporary.
     """
+    if torch.compiler.is_compiling():
+        return (q * k).sum((-2, -1))
     b, p = q.shape[:2]
     out = q.new_empty(b, p)
     for i in range(b):
@@ -273,6 +324,27 @@ def moment_match(terms, mean: torch.Tensor, cov: torch.Tensor, observation_noise
     Raises:
         MomentMatchingError: if ``cov`` is not positive semi-definite or not finite.
     """
+    mu, sigma, v, info = moment_match_ex(terms, mean, cov, observation_noise)
+    check_info(info, "input covariance")
+    return mu, sigma, v
+
+
+def check_info(info: torch.Tensor, what: str) -> None:
+    """Raise :class:`MomentMatchingError` if any entry of a ``*_ex`` function's ``info`` is non-zero."""
+    if bool((info != 0).any()):
+        raise MomentMatchingError(f"{what} is not positive semi-definite (or not finite)")
+
+
+def moment_match_ex(terms, mean: torch.Tensor, cov: torch.Tensor, observation_noise: bool = False):
+    """:func:`moment_match` without the check: also returns ``info [B]``, non-zero where it failed.
+
+    Like :func:`torch.linalg.cholesky_ex`, it never synchronises on the data (no Python branch
+    on a tensor's value), so it can run inside a :func:`torch.compile` d region; where ``info`` is
+    non-zero the other outputs are meaningless.
+
+    Returns:
+        ``(mu [B, E], sigma [B, E, E], v [B, D, E], info [B])``.
+    """
     prep = prepare(terms)
     t_ = prep.terms
     x, beta, sf2 = t_.inputs, t_.beta, t_.signal_var
@@ -285,8 +357,7 @@ def moment_match(terms, mean: torch.Tensor, cov: torch.Tensor, observation_noise
     w = prep.weights  # [E + P, D]
     mats = w[None, :, :, None] * cov.unsqueeze(1) * w[None, :, None, :] + eye  # [B, E + P, D, D]
     chol, info = torch.linalg.cholesky_ex(mats)
-    if bool((info != 0).any()):
-        raise MomentMatchingError("input covariance is not positive semi-definite (or not finite)")
+    info = info.amax(-1)  # [B]
     logdet = 2 * torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1)  # [B, E + P]
 
     # ---- mean and input-output covariance, per output
@@ -302,22 +373,21 @@ def moment_match(terms, mean: torch.Tensor, cov: torch.Tensor, observation_noise
 
     # ---- output covariance over the distinct pairs
     # with W = diag(w_p), M = W S W + I:  R^{-1} S / 2 = W^{-1} (I - M^{-1}) W^{-1} / 2,  |R| = |M|
-    pa, pb = prep.pa, prep.pb
     winv = 1.0 / w[e:]  # [P, D]
     m_inv = torch.cholesky_inverse(chol[:, e:])  # [B, P, D, D]
     tmat = 0.5 * winv[None, :, :, None] * (eye - m_inv) * winv[None, :, None, :]
     ii_e = nu.unsqueeze(1) * prep.il2[None, :, None, :]  # [B, E, n, D]  nu / l_e^2
     k_e = -0.5 * (nu.unsqueeze(1) * ii_e).sum(-1)  # [B, E, n]
-    ii, ij = ii_e[:, pa], ii_e[:, pb]  # [B, P, n, D]
+    ii, ij = _first_of_pairs(ii_e), _second_of_pairs(ii_e)  # [B, P, n, D]
     ii_t = torch.matmul(ii, tmat)
-    u = k_e[:, pa] + (ii_t * ii).sum(-1)
-    vv = k_e[:, pb] + (torch.matmul(ij, tmat) * ij).sum(-1)
+    u = _first_of_pairs(k_e) + (ii_t * ii).sum(-1)
+    vv = _second_of_pairs(k_e) + (torch.matmul(ij, tmat) * ij).sum(-1)
     bqb, tr = _PairContraction.apply(u, vv, ii_t, ij, prep.beta_a, prep.beta_b, t_.k_inv)
     scale = prep.sf2_pair * torch.exp(-0.5 * logdet[:, e:])  # [B, P]
-    pair_cov = scale * bqb - mu[:, pa] * mu[:, pb]
+    pair_cov = scale * bqb - _first_of_pairs(mu) * _second_of_pairs(mu)
     if prep.prior is not None:
         pair_cov = torch.cat([pair_cov[:, :e] + prep.prior - scale[:, :e] * tr, pair_cov[:, e:]], -1)
     if observation_noise and t_.noise_var is not None:
         pair_cov = torch.cat([pair_cov[:, :e] + t_.noise_var, pair_cov[:, e:]], -1)
     sigma = (pair_cov @ prep.scatter).view(b, e, e)
-    return mu, sigma, v
+    return mu, sigma, v, info

@@ -140,6 +140,7 @@ def pilco(
     method: str = "lbfgs",
     trig_lengthscale: float = 1.0,
     noisy_input: bool = False,
+    compile: bool = False,
     resume: dict | None = None,
     on_episode: Callable[[dict], None] | None = None,
 ) -> list[EpisodeResult]:
@@ -151,8 +152,9 @@ def pilco(
             freshly initialised policies as well and keep the best (0: never).
         squash, policy_form, trig_lengthscale, noisy_input: the policy's squashing,
             parametrisation, initial sin/cos length-scale and noisy-input flag (:func:`make_policy`).
-        unit_steps, method: :func:`~fleet_rl.pilco.search.optimise_policy`'s line-search start
-            and optimiser (``"lbfgs"``, ``"minimize"``: pilco-matlab's BFGS, or ``"adam"``).
+        unit_steps, method, compile: :func:`~fleet_rl.pilco.search.optimise_policy`'s line-search
+            start, optimiser (``"lbfgs"``, ``"minimize"``: pilco-matlab's BFGS, or ``"adam"``) and
+            compiled rollout steps.
         on_episode: called after every finished episode (the random one included) with a snapshot
             of everything the loop needs to go on (episodes, rows, policy, RNG states; picklable).
         resume: such a snapshot: the loop continues after its episode, and the rows equal an
@@ -210,6 +212,7 @@ def pilco(
             progress=progress,
             unit_steps=unit_steps,
             method=method,
+            compile=compile,
         )
         t2 = time.perf_counter()
         data.append(run_episode(env, spec, horizon, policy, rng, seed + k))

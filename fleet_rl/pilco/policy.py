@@ -26,7 +26,7 @@ import math
 
 import torch
 
-from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms, moment_match, prepare
+from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms, check_info, moment_match_ex, prepare
 from fleet_rl.pilco.transforms import squash_moments
 
 __all__ = ["RBFPolicy", "FORMS"]
@@ -159,6 +159,17 @@ class RBFPolicy(torch.nn.Module):
         Returns:
             ``(mean [B, U], cov [B, U, U], v [B, D_p, U])`` with ``Cov[s, u] = cov @ v``.
         """
-        m, s, v = moment_match(self.prepared() if prepared is None else prepared, mean, cov)
+        mu, su, v, info = self.moments_ex(mean, cov, prepared)
+        check_info(info, "policy input covariance")
+        return mu, su, v
+
+    def moments_ex(self, mean: torch.Tensor, cov: torch.Tensor, prepared=None):
+        """:meth:`moments` without the check (:func:`~fleet_rl.models.moments.moment_match_ex`).
+
+        Returns:
+            ``(mean [B, U], cov [B, U, U], v [B, D_p, U], info [B])``, ``info`` non-zero where the
+            input covariance was not positive semi-definite (the other outputs are then meaningless).
+        """
+        m, s, v, info = moment_match_ex(self.prepared() if prepared is None else prepared, mean, cov)
         mu, su, vu = squash_moments(m, s, self.u_max, self.squash)
-        return mu, su, v @ vu
+        return mu, su, v @ vu, info

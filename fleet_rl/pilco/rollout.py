@@ -18,16 +18,17 @@ augmented state.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import torch
 import torch.utils.checkpoint
 
-from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms, moment_match, prepare
+from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms, moment_match_ex, prepare
 from fleet_rl.pilco.reward import DEFAULT_WIDTH, REWARD_FORMS, expected_saturating_reward, upright_state
 from fleet_rl.pilco.transforms import trig_moments
 
-__all__ = ["TaskSpec", "rollout", "augment_state", "RolloutError", "RECOMPUTE_N"]
+__all__ = ["TaskSpec", "rollout", "compiled_advance", "augment_state", "RolloutError", "RECOMPUTE_N"]
 
 RECOMPUTE_N = 1000  # from this many GP points on, rollouts recompute each step in the backward pass
 
@@ -117,18 +118,33 @@ def augment_state(s: torch.Tensor, angles: tuple[int, ...]) -> torch.Tensor:
     return torch.cat(parts, -1)
 
 
-def _index(idx):
-    """A contiguous ascending list of dims as a ``slice`` (a view, cheaper to differentiate); else the list."""
-    idx = list(idx)
-    if idx and idx == list(range(idx[0], idx[0] + len(idx))):
-        return slice(idx[0], idx[0] + len(idx))
-    return idx
+def _index(idx) -> tuple[tuple[int, int], ...]:
+    """Dims (a list of indices or a ``slice``) as runs ``((start, stop), ...)`` of consecutive ones."""
+    idx = range(idx.start, idx.stop) if isinstance(idx, slice) else idx
+    runs: list[list[int]] = []
+    for i in idx:
+        if runs and runs[-1][1] == i:
+            runs[-1][1] = i + 1
+        else:
+            runs.append([i, i + 1])
+    return tuple((a, b) for a, b in runs)
+
+
+def _take(x: torch.Tensor, runs: tuple[tuple[int, int], ...], dim: int) -> torch.Tensor:
+    """``x`` at the dims ``runs`` (:func:`_index`) along ``dim``: slices, concatenated.
+
+    Slices rather than an index list: the same values, and a backward pass without a
+    scatter-add (what torch 2.13's inductor miscompiled on CPU in one case, see
+    :func:`fleet_rl.models.moments._first_of_pairs`).
+    """
+    parts = [x.narrow(dim, a, b - a) for a, b in runs]
+    return parts[0] if len(parts) == 1 else torch.cat(parts, dim)
 
 
 class _Joint:
     """Growing joint Gaussian ``N(mean [B, N], cov [B, N, N])`` over derived variables.
 
-    Dims are given as lists of indices or slices (:func:`_index`).
+    Dims are given as runs of consecutive indices (:func:`_index`).
     """
 
     def __init__(self, mean: torch.Tensor, cov: torch.Tensor):
@@ -137,21 +153,21 @@ class _Joint:
     def append(self, idx, mean, cov, v) -> None:
         """Append outputs with moments ``mean [B, K]``, ``cov [B, K, K]`` of a map of dims ``idx``,
         whose ``v = S_in^{-1} Cov[in, out]`` is ``[B, |idx|, K]``."""
-        cross = self.cov[:, :, idx] @ v  # [B, N, K]
+        cross = _take(self.cov, idx, -1) @ v  # [B, N, K]
         top = torch.cat([self.cov, cross], -1)
         bottom = torch.cat([cross.mT, cov], -1)
         self.mean = torch.cat([self.mean, mean], -1)
         self.cov = torch.cat([top, bottom], -2)
 
     def marginal(self, idx):
-        return self.mean[:, idx], self.cov[:, idx][:, :, idx]
+        return _take(self.mean, idx, -1), _take(_take(self.cov, idx, -2), idx, -1)
 
 
 def _augment(spec: TaskSpec, mean, cov) -> _Joint:
     joint = _Joint(mean, cov)
     for a in spec.angles:
         m, s, v = trig_moments(mean, cov, a)  # uses the state marginal only
-        joint.append(slice(0, spec.state_dim), m, s, v)
+        joint.append(((0, spec.state_dim),), m, s, v)
     return joint
 
 
@@ -180,6 +196,68 @@ def _failure(step: int, mean: torch.Tensor, cov: torch.Tensor, what: str, err: E
     return RolloutError(f"{what} at rollout step {step}: {err}")
 
 
+def _expected_reward(spec: TaskSpec, joint: _Joint) -> torch.Tensor:
+    """``E[R(s)] [B]`` of the augmented state ``joint``."""
+    pm = joint.mean @ spec.tip.T
+    pc = spec.tip @ joint.cov @ spec.tip.T
+    return expected_saturating_reward(pm, pc, spec.target, spec.reward_width)
+
+
+def _advance(policy, gp, pol_prep, spec: TaskSpec, input_noise, mean: torch.Tensor, cov: torch.Tensor):
+    """One rollout step from ``s_t ~ N(mean [B, S], cov [B, S, S])``, with no check on the data.
+
+    Returns:
+        ``(E[R(s_t)] [B], mean [B, S] and cov [B, S, S] of s_{t+1}, policy_info [B], gp_info [B])``;
+        the ``info`` are non-zero where the policy's or the GP's input covariance was not positive
+        semi-definite (then the other outputs are meaningless). No Python branch depends on a
+        tensor's value, so :func:`torch.compile` captures the step as one graph.
+    """
+    joint = _augment(spec, mean, cov)
+    r = _expected_reward(spec, joint)
+    seen = joint if input_noise is None else _augment(spec, mean, cov + input_noise)
+    pol_idx = _index(spec.policy_inputs)
+    # with input noise, uv = S_noisy^{-1} Cov_noisy[in, u], appended to the latent joint
+    um, us, uv, pol_info = policy.moments_ex(*seen.marginal(pol_idx), pol_prep)
+    joint.append(pol_idx, um, us, uv)
+    u_idx = list(range(joint.mean.shape[-1] - um.shape[-1], joint.mean.shape[-1]))
+    x_idx = _index(list(spec.gp_inputs) + u_idx)
+    xm, xs = joint.marginal(x_idx)
+    dm, ds, dv, gp_info = moment_match_ex(gp, xm, xs)
+    cross = _take(joint.cov[:, : spec.state_dim], x_idx, -1) @ dv  # Cov[s, Δ]  [B, S, E]
+    cov = cov + ds + cross + cross.mT
+    return r, mean + dm, 0.5 * (cov + cov.mT), pol_info, gp_info
+
+
+_COMPILED_ADVANCE = None
+
+
+def compiled_advance():
+    """:func:`_advance` through :func:`torch.compile`, built on first use.
+
+    Only the number of GP points is a dynamic size (:func:`_mark_points_dynamic`), from the
+    first call on, so that one kernel serves every ``n``: a run that resumes at a later episode
+    computes with the same code as an uninterrupted one. The other sizes (state, action, pairs,
+    policy basis functions) are fixed per task and compiled as constants.
+    """
+    global _COMPILED_ADVANCE
+    if _COMPILED_ADVANCE is None:
+        # inductor's own deprecation notice, printed while it compiles; nothing for our users to act on
+        warnings.filterwarnings("ignore", message="`torch._prims_common.check` is deprecated", category=FutureWarning)
+        _COMPILED_ADVANCE = torch.compile(_advance, dynamic=False)
+    return _COMPILED_ADVANCE
+
+
+def _mark_points_dynamic(gp) -> None:
+    """Mark the GP-point dimension ``n`` of a prepared GP's tensors as dynamic for :func:`torch.compile`."""
+    t_ = gp.terms
+    torch._dynamo.mark_dynamic(t_.inputs, 0)
+    for x in (t_.beta, gp.beta_a, gp.beta_b):
+        torch._dynamo.mark_dynamic(x, 1)
+    if t_.k_inv is not None:
+        torch._dynamo.mark_dynamic(t_.k_inv, 1)
+        torch._dynamo.mark_dynamic(t_.k_inv, 2)
+
+
 def rollout(
     policy,
     gp: PredictiveTerms,
@@ -188,11 +266,13 @@ def rollout(
     start_mean: torch.Tensor | None = None,
     start_cov: torch.Tensor | None = None,
     recompute: bool | None = None,
+    compile: bool = False,
 ):
     """Propagate the start distribution for ``horizon`` steps and return the expected rewards.
 
     Args:
-        policy: an :class:`~fleet_rl.pilco.policy.RBFPolicy` (anything with ``moments``).
+        policy: an :class:`~fleet_rl.pilco.policy.RBFPolicy` (anything with ``moments_ex`` and
+            ``prepared``).
         gp: the dynamics GP's :class:`PredictiveTerms` for the agent the policy is optimised through.
         spec: the task.
         horizon: ``H`` steps.
@@ -202,6 +282,12 @@ def rollout(
             ``[P, n, D]`` tensors of one step instead of ``O(H n P D)``, for about one more
             forward pass. Default: when the GP has at least ``RECOMPUTE_N`` points (the exact path
             at large ``n``). The results are the same either way.
+        compile: run the steps whose state carries gradients (``t >= 1`` when the policy's
+            parameters require them) through :func:`compiled_advance` (:func:`torch.compile`):
+            the same formulas with the step's few hundred small operations fused into a few
+            kernels, forward and backward. The first such call in a process compiles (about
+            30 s); the results agree with the eager step to rounding (about 1e-15), not bit for
+            bit. Rollouts without autograd stay eager.
 
     Returns:
         ``(rewards [B, H], means [B, H + 1, S], covs [B, H + 1, S, S])``; ``rewards[:, t]`` is
@@ -214,55 +300,35 @@ def rollout(
         raise ValueError(f"horizon must be >= 1, got {horizon}")
     mean = (spec.start_mean if start_mean is None else start_mean).reshape(-1, spec.state_dim)
     cov = (spec.start_cov if start_cov is None else start_cov).reshape(-1, spec.state_dim, spec.state_dim)
-    s_idx = slice(0, spec.state_dim)
-    gp_idx = list(spec.gp_inputs)
-    pol_idx = _index(spec.policy_inputs)
     gp = prepare(gp)
-    pol_prep = policy.prepared() if hasattr(policy, "prepared") else None
+    pol_prep = policy.prepared()
     input_noise = _policy_input_noise(policy, gp, spec)
-    means, covs, rewards = [mean], [cov], []
-
-    def step(t: int, mean: torch.Tensor, cov: torch.Tensor):
-        """``(E[R(s_t)] or None at t = 0, mean and cov of s_{t+1} or None at t = H)``."""
-        joint = _augment(spec, mean, cov)
-        r = None
-        if t > 0:
-            pm = joint.mean @ spec.tip.T
-            pc = spec.tip @ joint.cov @ spec.tip.T
-            r = expected_saturating_reward(pm, pc, spec.target, spec.reward_width)
-        if t == horizon:
-            return r, None, None
-        seen = joint if input_noise is None else _augment(spec, mean, cov + input_noise)
-        try:
-            # with input noise, uv = S_noisy^{-1} Cov_noisy[in, u], appended to the latent joint
-            um, us, uv = policy.moments(*seen.marginal(pol_idx), pol_prep)
-        except MomentMatchingError as err:
-            raise _failure(t, mean, cov, "policy input", err) from None
-        joint.append(pol_idx, um, us, uv)
-        u_idx = list(range(joint.mean.shape[-1] - um.shape[-1], joint.mean.shape[-1]))
-        x_idx = _index(gp_idx + u_idx)
-        xm, xs = joint.marginal(x_idx)
-        try:
-            dm, ds, dv = moment_match(gp, xm, xs)
-        except MomentMatchingError as err:
-            raise _failure(t, mean, cov, "GP input", err) from None
-        cross = joint.cov[:, s_idx][:, :, x_idx] @ dv  # Cov[s, Δ]  [B, S, E]
-        cov = cov + ds + cross + cross.mT
-        return r, mean + dm, 0.5 * (cov + cov.mT)
-
+    if compile:
+        _mark_points_dynamic(gp)
     if recompute is None:
         recompute = gp.terms.inputs.shape[0] >= RECOMPUTE_N
-    for t in range(horizon + 1):
-        if recompute and torch.is_grad_enabled() and t < horizon:
-            r, mean, cov = torch.utils.checkpoint.checkpoint(step, t, mean, cov, use_reentrant=False)
+    means, covs, rewards = [mean], [cov], []
+    for t in range(horizon):
+        args = (policy, gp, pol_prep, spec, input_noise, mean, cov)
+        # compiled only where the state carries gradients (t >= 1 of a policy-gradient rollout):
+        # one graph per process, not also one for the start state and one without autograd
+        advance = compiled_advance() if compile and mean.requires_grad and torch.is_grad_enabled() else _advance
+        if recompute and torch.is_grad_enabled():
+            r, next_mean, next_cov, pol_info, gp_info = torch.utils.checkpoint.checkpoint(
+                advance, *args, use_reentrant=False
+            )
         else:
-            r, mean, cov = step(t, mean, cov)
-        if r is not None:
+            r, next_mean, next_cov, pol_info, gp_info = advance(*args)
+        for info, what in ((pol_info, "policy input"), (gp_info, "GP input")):
+            if bool((info != 0).any()):
+                err = MomentMatchingError("input covariance is not positive semi-definite (or not finite)")
+                raise _failure(t, mean, cov, what, err)
+        if t > 0:
             rewards.append(r)
-        if t == horizon:
-            break
+        mean, cov = next_mean, next_cov
         means.append(mean)
         covs.append(cov)
+    rewards.append(_expected_reward(spec, _augment(spec, mean, cov)))
     rewards, means, covs = torch.stack(rewards, -1), torch.stack(means, 1), torch.stack(covs, 1)
     # a NaN propagates forward, so one check at the end finds it; then name the first bad step
     if not (torch.isfinite(rewards).all() and torch.isfinite(covs).all() and torch.isfinite(means).all()):

@@ -23,9 +23,12 @@ __all__ = ["expected_return", "optimise_policy", "optimise_with_restarts", "METH
 METHODS = ("lbfgs", "minimize", "adam")
 
 
-def expected_return(policy, gp: PredictiveTerms, spec: TaskSpec, horizon: int) -> torch.Tensor:
-    """``V = Σ_{t=1..H} E[R(s_t)]``, averaged over a batch of start distributions (a scalar)."""
-    rewards, _, _ = rollout(policy, gp, spec, horizon)
+def expected_return(policy, gp: PredictiveTerms, spec: TaskSpec, horizon: int, compile: bool = False) -> torch.Tensor:
+    """``V = Σ_{t=1..H} E[R(s_t)]``, averaged over a batch of start distributions (a scalar).
+
+    ``compile``: :func:`~fleet_rl.pilco.rollout.rollout`'s compiled steps.
+    """
+    rewards, _, _ = rollout(policy, gp, spec, horizon, compile=compile)
     return rewards.sum(-1).mean()
 
 
@@ -40,6 +43,7 @@ def optimise_policy(
     progress: bool | None = None,
     lbfgs_lr: float = 0.1,
     unit_steps: bool = False,
+    compile: bool = False,
 ) -> float:
     """Maximise the expected return of ``policy`` in place through the GP ``gp``.
 
@@ -64,6 +68,10 @@ def optimise_policy(
             ``lbfgs_lr`` times the step, so each iteration costs at least two rollouts and a round
             ends on its evaluation limit sooner (the cart-pole experiments now use ``"minimize"``).
 
+    ``compile=True`` evaluates the rollouts with :func:`torch.compile` d steps (the rollout's
+    ``compile``): the same search to rounding (about 1e-15 per evaluation), at a fraction of the
+    cost per step, after about 30 s of compilation per process.
+
     ``method="minimize"`` is pilco-matlab's ``minimize.m`` (:mod:`fleet_rl.pilco.minimize`): BFGS
     with at most ``iterations`` line searches of at most 30 rollouts each, its first trial step at
     most unit length in parameter space; ``lr``, ``lbfgs_lr`` and ``unit_steps`` do not apply.
@@ -87,7 +95,7 @@ def optimise_policy(
     def closure():
         policy.zero_grad()  # every trained parameter is the policy's
         try:
-            value = expected_return(policy, gp, spec, horizon)
+            value = expected_return(policy, gp, spec, horizon, compile)
             (-value).backward()
             if not finite_grads(params):
                 raise RolloutError("non-finite policy gradient")
@@ -188,7 +196,8 @@ def optimise_with_restarts(
         new_policy: builds a freshly initialised policy (it draws from the caller's seeded generator).
         restarts: the most fresh policies tried (0: plain :func:`optimise_policy`).
         plateau: the expected return below which the search counts as stuck.
-        **search: passed to :func:`optimise_policy` (``iterations``, ``method``, ``lr``, ``progress``).
+        **search: passed to :func:`optimise_policy` (``iterations``, ``method``, ``lr``, ``progress``,
+            ``compile``, ...).
 
     Returns:
         the best expected return found.

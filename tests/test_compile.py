@@ -1,0 +1,71 @@
+"""The torch.compile d rollout step (``rollout(..., compile=True)``) against the eager one.
+
+All tests here use the same task and policy flags (the cart-pole experiments': ``congp`` policy,
+gSat squashing, noisy policy input), so the process compiles one graph (30-60 s) and the tests
+after the first reuse it.
+"""
+
+import pytest
+import torch
+from test_pilco import _toy_gp
+
+from fleet_rl.pilco.policy import RBFPolicy
+from fleet_rl.pilco.rollout import RolloutError, TaskSpec, rollout
+from fleet_rl.pilco.search import optimise_policy
+
+SPEC = TaskSpec.cartpole()
+
+
+def _policy(seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return RBFPolicy(5, 1, u_max=10.0, num_basis=4, generator=g, squash="gsat", form="congp", noisy_input=True)
+
+
+def _gp(n=25, seed=0):
+    gp = _toy_gp(SPEC, n=n, seed=seed)
+    gp.noise_var = torch.tensor([0.01, 0.02, 0.03, 0.04])
+    return gp
+
+
+def _run(gp, spec, compile, horizon=6, seed=0):
+    pol = _policy(seed)
+    r, m, c = rollout(pol, gp, spec, horizon, compile=compile)
+    r.sum().backward()
+    return [r, m, c] + [p.grad for p in pol.parameters()]
+
+
+def test_compiled_rollout_equals_eager_and_keeps_one_graph_over_n():
+    from torch._dynamo.utils import counters
+
+    spec, graphs = SPEC, None
+    for n in (20, 33):  # a later episode has more points: the same graph must serve it
+        gp = _gp(n=n, seed=n)
+        eager, compiled = _run(gp, spec, False), _run(gp, spec, True)
+        for x, y in zip(eager, compiled, strict=True):
+            torch.testing.assert_close(y, x, rtol=1e-11, atol=1e-13)
+        assert all(torch.equal(x, y) for x, y in zip(compiled, _run(gp, spec, True), strict=True))  # deterministic
+        if graphs is None:
+            graphs = counters["stats"]["unique_graphs"]
+    assert counters["stats"]["unique_graphs"] == graphs
+
+
+def test_compiled_rollout_raises_like_the_eager_one():
+    spec, gp = SPEC, _gp()
+    gp.beta[1, 3] = float("nan")
+    messages = []
+    for compile in (False, True):
+        with pytest.raises(RolloutError) as err:
+            _run(gp, spec, compile)
+        messages.append(str(err.value))
+    assert messages[0] == messages[1] and "step 0" in messages[0]
+
+
+def test_compiled_policy_search_follows_the_eager_one():
+    spec, gp = SPEC, _gp()
+    values, params = [], []
+    for compile in (False, True):
+        pol = _policy(1)
+        values.append(optimise_policy(pol, gp, spec, horizon=6, iterations=3, progress=False, compile=compile))
+        params.append(torch.cat([p.detach().reshape(-1) for p in pol.parameters()]))
+    assert values[1] == pytest.approx(values[0], rel=1e-9)
+    torch.testing.assert_close(params[1], params[0], rtol=1e-7, atol=1e-9)
