@@ -35,6 +35,7 @@ from fleet_rl.fleet.checkpoint import save_state  # atomic
 from fleet_rl.fleet.results import atomic_write_text
 from fleet_rl.pilco.loop import pilco
 from fleet_rl.pilco.policy import FORMS
+from fleet_rl.pilco.rollout import check_compiler
 from fleet_rl.pilco.search import METHODS
 
 log = logging.getLogger(__name__)
@@ -88,7 +89,7 @@ def main(argv=None) -> None:
     parser.add_argument(
         "--compile",
         action="store_true",
-        help="torch.compile the rollout steps (the same search to rounding; about 30 s to compile)",
+        help="torch.compile the rollout steps (2-3x faster per step, equal to eager to rounding; 30-90 s to compile)",
     )
     parser.add_argument(
         "--reward-width", type=float, default=None, help="w of exp(-d^2/w^2) (default: the paper's 0.5)"
@@ -97,6 +98,15 @@ def main(argv=None) -> None:
         "--out", type=Path, default=Path("results"), help="one directory per setting: finished seeds there are kept"
     )
     args = parser.parse_args(argv)
+    if args.compile:
+        try:
+            check_compiler()
+        except ValueError as err:
+            parser.error(
+                str(err)
+                .replace("optim.compile=true", "--compile")
+                .replace("pass optim.compile=false", "drop --compile")
+            )
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     keep_freed_memory()
     torch.set_num_threads(args.threads)

@@ -1,7 +1,7 @@
 """The torch.compile d rollout step (``rollout(..., compile=True)``) against the eager one.
 
 All tests here use the same task and policy flags (the cart-pole experiments': ``congp`` policy,
-gSat squashing, noisy policy input), so the process compiles one graph (30-60 s) and the tests
+gSat squashing, noisy policy input), so the process compiles one graph (30-90 s) and the tests
 after the first reuse it.
 """
 
@@ -27,9 +27,9 @@ def _gp(n=25, seed=0):
     return gp
 
 
-def _run(gp, spec, compile, horizon=6, seed=0):
+def _run(gp, spec, compile, horizon=6, seed=0, recompute=None):
     pol = _policy(seed)
-    r, m, c = rollout(pol, gp, spec, horizon, compile=compile)
+    r, m, c = rollout(pol, gp, spec, horizon, compile=compile, recompute=recompute)
     r.sum().backward()
     return [r, m, c] + [p.grad for p in pol.parameters()]
 
@@ -47,6 +47,14 @@ def test_compiled_rollout_equals_eager_and_keeps_one_graph_over_n():
         if graphs is None:
             graphs = counters["stats"]["unique_graphs"]
     assert counters["stats"]["unique_graphs"] == graphs
+
+
+def test_compiled_rollout_recomputed_in_the_backward_pass_equals_eager():
+    """The recompute path (``torch.utils.checkpoint`` around each compiled step, used from RECOMPUTE_N points)."""
+    gp = _gp(n=20, seed=5)
+    eager, compiled = _run(gp, SPEC, False), _run(gp, SPEC, True, recompute=True)
+    for x, y in zip(eager, compiled, strict=True):
+        torch.testing.assert_close(y, x, rtol=1e-11, atol=1e-13)
 
 
 def test_compiled_rollout_raises_like_the_eager_one():

@@ -20,7 +20,7 @@ from fleet_rl.fleet.results import CORRELATION_COLUMNS, EPISODE_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN = [sys.executable, str(ROOT / "scripts" / "run.py")]
-# eager rollouts (no torch.compile, whose compilation costs each process ~1 min), except the "compiled" chains
+# eager rollouts (no torch.compile, whose compilation costs each process 30-90 s), except the "compiled" chains
 TINY = ["episodes=1", "horizon=5", "optim.iterations=2", "model.fit_iterations=5", "threads=1", "optim.compile=false"]
 PRETRAIN = ["pretrain.episodes=1", "pretrain.iterations=1"]
 SWEEP = ["mass_grid=[1.0,2.0]"]
@@ -46,7 +46,11 @@ def _chains(tmp: Path) -> dict[str, list[tuple[str, list[str]]]]:
             run("compiled_killed", *compiled, "stop_after_episode=1"),
             run("compiled_resumed", *compiled, dir_name="compiled_killed"),
         ],
-        "dependent_gp": [run("dependent_gp", *dep), run("finished", *dep, dir_name="dependent_gp")],
+        "dependent_gp": [
+            run("dependent_gp", *dep),
+            run("finished", *dep, dir_name="dependent_gp"),
+            run("other_kind", *dep, "optim.compile=true", dir_name="dependent_gp"),
+        ],
         "again": [run("again", *dep)],
         "sweep": [run("sweep", *sweep)],
         "sweep_killed": [
@@ -169,13 +173,13 @@ def test_same_seed_gives_identical_episodes(runs):
 
 
 @pytest.mark.parametrize(
-    "killed, reference",
-    [("sweep_killed", "sweep"), ("similar_killed", "most_similar"), ("compiled_killed", "compiled")],
+    "killed, reference, episode",
+    [("sweep_killed", "sweep", 0), ("similar_killed", "most_similar", 0), ("compiled_killed", "compiled", 1)],
 )
-def test_killed_run_resumes_to_the_uninterrupted_rows(runs, killed, reference):
+def test_killed_run_resumes_to_the_uninterrupted_rows(runs, killed, reference, episode):
     _ok(runs, killed)
     _ok(runs, killed.replace("killed", "resumed"))
-    assert "stopping after episode" in runs[1][killed].stdout
+    assert f"stopping after episode {episode}" in runs[1][killed].stdout
     assert "resuming" in runs[1][killed.replace("killed", "resumed")].stdout
     a, b = _episodes(runs[0] / killed), _episodes(_ok(runs, reference))
     pd.testing.assert_frame_equal(a.drop(columns=TIMINGS), b.drop(columns=TIMINGS))
@@ -183,13 +187,23 @@ def test_killed_run_resumes_to_the_uninterrupted_rows(runs, killed, reference):
 
 def test_compiled_rollouts_give_the_eager_rows(runs):
     """``optim.compile=true`` runs the same search: the first learned episode's rows agree with the
-    eager run's to 1e-6 (each rollout to about 1e-15; the search and the real episode amplify that,
+    eager run's to 1e-6 (each rollout to rounding; the search and the real episode amplify that,
     and the next episode's data and fit amplify it further, so later rows only agree in kind)."""
     a, b = _episodes(_ok(runs, "compiled")), _episodes(_ok(runs, "dependent_gp"))
     numeric = ["return", "predicted_return", "correlation"]
     pd.testing.assert_frame_equal(a.drop(columns=TIMINGS + numeric), b.drop(columns=TIMINGS + numeric))
     first = a["episode"] <= 1
     pd.testing.assert_frame_equal(a[first][numeric], b[first][numeric], check_exact=False, rtol=1e-6, atol=1e-9)
+
+
+def test_run_of_the_other_rollout_kind_says_which_flag_continues_it(runs):
+    tmp, results = runs
+    before = (tmp / "dependent_gp" / "episodes.csv").read_bytes()
+    r = results["other_kind"]
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "pass optim.compile=false to continue it" in lines[0], r.stderr
+    assert (tmp / "dependent_gp" / "episodes.csv").read_bytes() == before
 
 
 def test_finished_run_is_skipped(runs):

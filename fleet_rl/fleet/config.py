@@ -141,9 +141,9 @@ class OptimConfig:
     restarts: int = 3  # fresh policies tried when a search ends on the reward's plateau
     plateau: float = 0.01  # the expected return below which a search counts as stuck
     unit_steps: bool = False  # L-BFGS line searches start at the full step after the first
-    compile: bool = (
-        True  # torch.compile the rollout steps: ~2x faster policy search, ~1 min to compile; same results to ~1e-15
-    )
+    # torch.compile the rollout steps: 2-3x faster per step, 30-90 s to compile, equal to eager to rounding;
+    # opt-in while its searches' outcomes are compared with the eager ones' (README, "Configs")
+    compile: bool = False
 
 
 @dataclass

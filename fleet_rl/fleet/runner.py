@@ -33,6 +33,7 @@ from fleet_rl.fleet.config import EXPERIMENTS, Config, DataSharing, Policies
 from fleet_rl.fleet.pretrain import fleet_samples
 from fleet_rl.fleet.results import EPISODES_CSV, write_results
 from fleet_rl.fleet.trial import Seeding, Trial, TrialSetup
+from fleet_rl.pilco.rollout import check_compiler
 
 __all__ = ["ExperimentPlan", "build_plan", "run_experiment"]
 
@@ -82,19 +83,6 @@ def _check_keys(cfg: DictConfig, schema=Config, prefix: str = "") -> None:
             _check_keys(cfg[key], sub, f"{prefix}{key}.")
 
 
-def _check_compiler() -> None:
-    """``optim.compile=true`` needs the C++ compiler that torch.compile's CPU backend (inductor) calls."""
-    from torch._inductor.cpp_builder import get_cpp_compiler
-
-    try:
-        get_cpp_compiler()
-    except Exception as err:  # inductor's InvalidCxxCompiler, or a failing version probe
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise ValueError(
-            f"optim.compile=true needs a C++ compiler for torch.compile ({first}); set CXX or pass optim.compile=false"
-        ) from None
-
-
 def build_plan(cfg: DictConfig) -> ExperimentPlan:
     """Check ``cfg`` and build its environments; raise a one-line ``ValueError`` naming any problem."""
     _check_keys(cfg)
@@ -116,7 +104,7 @@ def build_plan(cfg: DictConfig) -> ExperimentPlan:
     if not cfg.policy.trig_lengthscale > 0:
         raise ValueError(f"policy.trig_lengthscale must be > 0, got {cfg.policy.trig_lengthscale}")
     if cfg.optim.compile:
-        _check_compiler()
+        check_compiler()
 
     agents = [dict(a) for a in OmegaConf.to_container(cfg.env.agents, resolve=True)]
     n = len(agents)
@@ -208,7 +196,21 @@ def run_experiment(cfg: DictConfig, out_dir: str | Path) -> Path:
     plan = build_plan(cfg)  # everything is checked before any compute
     h = config_hash(cfg)
     ckpt = out_dir / CHECKPOINT
-    state = load_state(ckpt, h) or _new_state(h)
+    try:
+        state = load_state(ckpt, h) or _new_state(h)
+    except ValueError:
+        other = cfg.copy()
+        other.optim.compile = not cfg.optim.compile
+        try:  # the same run with the other kind of rollout steps?
+            same_run = load_state(ckpt, config_hash(other)) is not None
+        except ValueError:
+            same_run = False
+        if same_run:
+            flag = str(not cfg.optim.compile).lower()
+            raise ValueError(
+                f"{ckpt} holds this run with optim.compile={flag}: pass optim.compile={flag} to continue it"
+            ) from None
+        raise
     csv_path = out_dir / EPISODES_CSV
     if state["finished"]:
         write_results(out_dir, state, plan.sweep)

@@ -28,7 +28,15 @@ from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms, moment
 from fleet_rl.pilco.reward import DEFAULT_WIDTH, REWARD_FORMS, expected_saturating_reward, upright_state
 from fleet_rl.pilco.transforms import trig_moments
 
-__all__ = ["TaskSpec", "rollout", "compiled_advance", "augment_state", "RolloutError", "RECOMPUTE_N"]
+__all__ = [
+    "TaskSpec",
+    "rollout",
+    "compiled_advance",
+    "check_compiler",
+    "augment_state",
+    "RolloutError",
+    "RECOMPUTE_N",
+]
 
 RECOMPUTE_N = 1000  # from this many GP points on, rollouts recompute each step in the backward pass
 
@@ -203,17 +211,20 @@ def _expected_reward(spec: TaskSpec, joint: _Joint) -> torch.Tensor:
     return expected_saturating_reward(pm, pc, spec.target, spec.reward_width)
 
 
-def _advance(policy, gp, pol_prep, spec: TaskSpec, input_noise, mean: torch.Tensor, cov: torch.Tensor):
+def _advance(
+    policy, gp, pol_prep, spec: TaskSpec, input_noise, mean: torch.Tensor, cov: torch.Tensor, reward: bool = True
+):
     """One rollout step from ``s_t ~ N(mean [B, S], cov [B, S, S])``, with no check on the data.
 
     Returns:
-        ``(E[R(s_t)] [B], mean [B, S] and cov [B, S, S] of s_{t+1}, policy_info [B], gp_info [B])``;
-        the ``info`` are non-zero where the policy's or the GP's input covariance was not positive
-        semi-definite (then the other outputs are meaningless). No Python branch depends on a
-        tensor's value, so :func:`torch.compile` captures the step as one graph.
+        ``(E[R(s_t)] [B] or None without reward, mean [B, S] and cov [B, S, S] of s_{t+1},
+        policy_info [B], gp_info [B])``; the ``info`` are non-zero where the policy's or the GP's
+        input covariance was not positive semi-definite (then the other outputs are meaningless).
+        No Python branch depends on a tensor's value, so :func:`torch.compile` captures the step
+        as one graph (``fullgraph=True``).
     """
     joint = _augment(spec, mean, cov)
-    r = _expected_reward(spec, joint)
+    r = _expected_reward(spec, joint) if reward else None
     seen = joint if input_noise is None else _augment(spec, mean, cov + input_noise)
     pol_idx = _index(spec.policy_inputs)
     # with input noise, uv = S_noisy^{-1} Cov_noisy[in, u], appended to the latent joint
@@ -243,8 +254,24 @@ def compiled_advance():
     if _COMPILED_ADVANCE is None:
         # inductor's own deprecation notice, printed while it compiles; nothing for our users to act on
         warnings.filterwarnings("ignore", message="`torch._prims_common.check` is deprecated", category=FutureWarning)
-        _COMPILED_ADVANCE = torch.compile(_advance, dynamic=False)
+        _COMPILED_ADVANCE = torch.compile(_advance, dynamic=False, fullgraph=True)
     return _COMPILED_ADVANCE
+
+
+def check_compiler() -> None:
+    """Raise a one-line ``ValueError`` if the C++ compiler that :func:`compiled_advance` needs is missing.
+
+    (torch.compile's CPU backend, inductor, compiles its kernels with ``g++`` or ``$CXX``.)
+    """
+    from torch._inductor.cpp_builder import get_cpp_compiler
+
+    try:
+        get_cpp_compiler()
+    except Exception as err:  # inductor's InvalidCxxCompiler, or a failing version probe
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ValueError(
+            f"optim.compile=true needs a C++ compiler for torch.compile ({first}); set CXX or pass optim.compile=false"
+        ) from None
 
 
 def _mark_points_dynamic(gp) -> None:
@@ -286,8 +313,10 @@ def rollout(
             parameters require them) through :func:`compiled_advance` (:func:`torch.compile`):
             the same formulas with the step's few hundred small operations fused into a few
             kernels, forward and backward. The first such call in a process compiles (about
-            30 s); the results agree with the eager step to rounding (about 1e-15), not bit for
-            bit. Rollouts without autograd stay eager.
+            30-90 s); the results agree with the eager step to rounding, not bit for bit: about
+            1e-15 relative for a well-conditioned GP, but where the prior variance cancels against
+            the trace term (a fitted pendulum GP with ``σ_f² ≈ 1.7e3``) both carry about 1e-7
+            relative rounding error in ``Σ_Δ`` and differ at that level. Rollouts without autograd stay eager.
 
     Returns:
         ``(rewards [B, H], means [B, H + 1, S], covs [B, H + 1, S, S])``; ``rewards[:, t]`` is
@@ -309,7 +338,7 @@ def rollout(
         recompute = gp.terms.inputs.shape[0] >= RECOMPUTE_N
     means, covs, rewards = [mean], [cov], []
     for t in range(horizon):
-        args = (policy, gp, pol_prep, spec, input_noise, mean, cov)
+        args = (policy, gp, pol_prep, spec, input_noise, mean, cov, t > 0)  # no reward of the start state
         # compiled only where the state carries gradients (t >= 1 of a policy-gradient rollout):
         # one graph per process, not also one for the start state and one without autograd
         advance = compiled_advance() if compile and mean.requires_grad and torch.is_grad_enabled() else _advance

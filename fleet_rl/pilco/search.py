@@ -69,8 +69,10 @@ def optimise_policy(
             ends on its evaluation limit sooner (the cart-pole experiments now use ``"minimize"``).
 
     ``compile=True`` evaluates the rollouts with :func:`torch.compile` d steps (the rollout's
-    ``compile``): the same search to rounding (about 1e-15 per evaluation), at a fraction of the
-    cost per step, after about 30 s of compilation per process.
+    ``compile``): the same formulas at a fraction of the cost per step, after 30-90 s of
+    compilation per process. The rollouts agree with the eager ones to rounding (see
+    :func:`~fleet_rl.pilco.rollout.rollout`), which the search amplifies: from a plateau of the
+    saturating reward the two can end in different optima.
 
     ``method="minimize"`` is pilco-matlab's ``minimize.m`` (:mod:`fleet_rl.pilco.minimize`): BFGS
     with at most ``iterations`` line searches of at most 30 rollouts each, its first trial step at
