@@ -27,7 +27,6 @@ References:
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import torch
@@ -82,32 +81,27 @@ def pair_indices(e: int, device=None) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.tensor(a, device=device), torch.tensor(b, device=device)
 
 
-@functools.cache
-def _pairs(e: int) -> tuple[torch.Tensor, torch.Tensor]:
-    return pair_indices(e)
-
-
-def _first_of_pairs(x: torch.Tensor) -> torch.Tensor:
-    """``x[:, pa]`` for ``x [B, E, ...]``: ``[B, P, ...]`` in :func:`pair_indices` order.
+def _first_of_pairs(x: torch.Tensor, pa: torch.Tensor) -> torch.Tensor:
+    """``x[:, pa]`` for ``x [B, E, ...]`` and :func:`pair_indices`' ``pa [P]``: ``[B, P, ...]``.
 
     Under :func:`torch.compile`, by slices and expansions instead of an index tensor: their
     backward passes are slices and sums, where the indexed form's is a scatter-add, which torch
     2.13's inductor miscompiled on CPU for ``E = 1`` (writing out of bounds). The values are the
     same bits either way; eagerly the index keeps the gradients' rounding of earlier versions.
     """
-    e = x.shape[1]
     if not torch.compiler.is_compiling():
-        return x[:, _pairs(e)[0]]
+        return x[:, pa]
+    e = x.shape[1]
     rest = x.shape[2:]
     parts = [x] + [x[:, i : i + 1].expand(x.shape[0], e - 1 - i, *rest) for i in range(e - 1)]
     return _cat(parts, 1)
 
 
-def _second_of_pairs(x: torch.Tensor) -> torch.Tensor:
-    """``x[:, pb]`` for ``x [B, E, ...]``: ``[B, P, ...]`` in :func:`pair_indices` order (as ``_first_of_pairs``)."""
-    e = x.shape[1]
+def _second_of_pairs(x: torch.Tensor, pb: torch.Tensor) -> torch.Tensor:
+    """``x[:, pb]`` for ``x [B, E, ...]`` and :func:`pair_indices`' ``pb [P]`` (as ``_first_of_pairs``)."""
     if not torch.compiler.is_compiling():
-        return x[:, _pairs(e)[1]]
+        return x[:, pb]
+    e = x.shape[1]
     return _cat([x] + [x[:, i + 1 :] for i in range(e - 1)], 1)
 
 
@@ -382,13 +376,14 @@ def moment_match_ex(terms, mean: torch.Tensor, cov: torch.Tensor, observation_no
     tmat = 0.5 * winv[None, :, :, None] * (eye - m_inv) * winv[None, :, None, :]
     ii_e = nu.unsqueeze(1) * prep.il2[None, :, None, :]  # [B, E, n, D]  nu / l_e^2
     k_e = -0.5 * (nu.unsqueeze(1) * ii_e).sum(-1)  # [B, E, n]
-    ii, ij = _first_of_pairs(ii_e), _second_of_pairs(ii_e)  # [B, P, n, D]
+    pa, pb = prep.pa, prep.pb
+    ii, ij = _first_of_pairs(ii_e, pa), _second_of_pairs(ii_e, pb)  # [B, P, n, D]
     ii_t = torch.matmul(ii, tmat)
-    u = _first_of_pairs(k_e) + (ii_t * ii).sum(-1)
-    vv = _second_of_pairs(k_e) + (torch.matmul(ij, tmat) * ij).sum(-1)
+    u = _first_of_pairs(k_e, pa) + (ii_t * ii).sum(-1)
+    vv = _second_of_pairs(k_e, pb) + (torch.matmul(ij, tmat) * ij).sum(-1)
     bqb, tr = _PairContraction.apply(u, vv, ii_t, ij, prep.beta_a, prep.beta_b, t_.k_inv)
     scale = prep.sf2_pair * torch.exp(-0.5 * logdet[:, e:])  # [B, P]
-    pair_cov = scale * bqb - _first_of_pairs(mu) * _second_of_pairs(mu)
+    pair_cov = scale * bqb - _first_of_pairs(mu, pa) * _second_of_pairs(mu, pb)
     if prep.prior is not None:
         pair_cov = torch.cat([pair_cov[:, :e] + prep.prior - scale[:, :e] * tr, pair_cov[:, e:]], -1)
     if observation_noise and t_.noise_var is not None:
