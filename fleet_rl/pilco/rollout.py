@@ -127,8 +127,7 @@ def augment_state(s: torch.Tensor, angles: tuple[int, ...]) -> torch.Tensor:
 
 
 def _index(idx) -> tuple[tuple[int, int], ...]:
-    """Dims (a list of indices or a ``slice``) as runs ``((start, stop), ...)`` of consecutive ones."""
-    idx = range(idx.start, idx.stop) if isinstance(idx, slice) else idx
+    """Dims (a sequence of indices) as runs ``((start, stop), ...)`` of consecutive ones."""
     runs: list[list[int]] = []
     for i in idx:
         if runs and runs[-1][1] == i:
