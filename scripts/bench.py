@@ -4,6 +4,7 @@ python scripts/bench.py fit        # dependent-GP fit: 5 agents, 4 outputs, 1,50
 python scripts/bench.py moments    # moment matching and rollouts, n in {100, 400, 1600}, vs TorchRL
 python scripts/bench.py batch      # pendulum rollouts: one start distribution against a batch of 10
 python scripts/bench.py refit CKPT # fit convergence: a learn.py checkpoint's data fitted with 100, 300, 1000 iterations
+python scripts/bench.py search     # policy search, eager against compiled, from perturbed starts of one search problem
 
 Each n of ``moments`` runs in a fresh process, so the peak memory it prints belongs to that n alone
 (the resident set of the process, libraries included; the imports alone are printed first), and
@@ -293,6 +294,118 @@ def bench_refit(args) -> None:
         print(f"  {k} episodes, n={len(x)}: " + "; ".join(line))
 
 
+def _search_problem(overrides: list[str]):
+    """The policy search an experiment poses at its first learned episode (agent 0's).
+
+    Runs the experiment's random episode and its first model fit through the real trial loop, and
+    captures the arguments of the first policy search instead of running it. Returns
+    ``(policy, terms, spec, horizon)``.
+    """
+    from hydra import compose, initialize_config_dir
+
+    import fleet_rl.fleet.trial as trial_module
+    from fleet_rl.fleet.cli import CONFIG_DIR
+    from fleet_rl.fleet.runner import build_plan, trial_setup
+
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        cfg = compose("config", overrides=overrides)
+    plan = build_plan(cfg)
+    if plan.fleet_agents:
+        raise SystemExit("bench.py search: pick an experiment without pre-training (e.g. dependent_gp)")
+    captured = []
+
+    class _Captured(Exception):
+        pass
+
+    def capture(policy, terms, spec, horizon, *args, **kwargs):
+        captured.append((policy, terms, spec, horizon))
+        raise _Captured
+
+    original, trial_module.optimise_with_restarts = trial_module.optimise_with_restarts, capture
+    try:
+        trial = trial_module.Trial(trial_setup(plan, 0, {}))
+        trial.step()  # the random episode
+        try:
+            trial.step()
+        except _Captured:
+            pass
+    finally:
+        trial_module.optimise_with_restarts = original
+        plan.close()
+    return captured[0]
+
+
+def _search_starts(overrides: list[str], starts: list[int], iterations: int, scale: float, threads: int):
+    """Eager and compiled :func:`~fleet_rl.pilco.search.optimise_policy` from each perturbed start (one process)."""
+    import copy
+
+    from fleet_rl._malloc import keep_freed_memory
+    from fleet_rl.pilco.search import optimise_policy
+
+    keep_freed_memory()
+    torch.set_num_threads(threads)
+    policy0, terms, spec, horizon = _search_problem(overrides)
+    out = []
+    for start in starts:
+        for compiled in (False, True):
+            policy = copy.deepcopy(policy0)
+            g = torch.Generator().manual_seed(100 + start)
+            with torch.no_grad():
+                for p in policy.parameters():
+                    p.add_(scale * torch.randn(p.shape, generator=g, dtype=p.dtype))
+            t0 = time.perf_counter()
+            value = optimise_policy(policy, terms, spec, horizon, iterations, progress=False, compile=compiled)
+            out.append((start, compiled, value, time.perf_counter() - t0))
+    return out
+
+
+def bench_search(args) -> None:
+    """Eager against compiled policy search on one search problem, from ``--starts`` perturbed starts.
+
+    The problem is agent 0's first learned episode of ``--experiment`` (seed ``--seed``); every start
+    adds ``N(0, scale^2)`` noise (generator seed ``100 + start``) to the experiment's initial policy and
+    runs :func:`~fleet_rl.pilco.search.optimise_policy` (L-BFGS, no restarts) once eagerly and once
+    with ``compile=True``. Compiled and eager rollouts agree to rounding, which the search amplifies;
+    this measures whether the searches' outcomes differ in distribution. A start "leaves the plateau"
+    when its best expected return exceeds ``--threshold``. The first compiled search of each process
+    includes the compilation.
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from scipy.stats import fisher_exact
+
+    overrides = [f"+experiment={args.experiment}", f"seed={args.seed}", "threads=1", "progress=false"]
+    starts = list(range(args.starts))
+    chunks = [starts[i :: args.jobs] for i in range(args.jobs) if starts[i :: args.jobs]]
+    print(
+        f"search: {args.experiment} seed {args.seed}, agent 0's first learned episode; {args.starts} starts "
+        f"(policy + N(0, {args.scale}^2)), L-BFGS {args.iterations} iterations, {args.threads} thread(s) "
+        f"per process, {len(chunks)} process(es)"
+    )
+    spawn = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(len(chunks), mp_context=spawn) as pool:
+        jobs = [pool.submit(_search_starts, overrides, c, args.iterations, args.scale, args.threads) for c in chunks]
+        results = sorted(r for job in jobs for r in job.result())
+    for start in starts:
+        pair = {c: (v, s) for st, c, v, s in results if st == start}
+        print(
+            f"  start {start:3d}: eager {pair[False][0]:8.4f} ({pair[False][1]:5.1f} s), "
+            f"compiled {pair[True][0]:8.4f} ({pair[True][1]:5.1f} s)"
+        )
+    table = []
+    for compiled in (False, True):
+        values = torch.tensor([v for _, c, v, _ in results if c == compiled], dtype=torch.float64)
+        seconds = torch.tensor([s for _, c, _, s in results if c == compiled], dtype=torch.float64)
+        left = int((values > args.threshold).sum())
+        table.append([left, len(values) - left])
+        print(
+            f"  {'compiled' if compiled else 'eager':8s}: left the plateau (V > {args.threshold}) in "
+            f"{left}/{len(values)}; mean best V {values.mean():.3f}; median {seconds.median():.1f} s per search"
+        )
+    print(f"  Fisher's exact test, eager vs compiled plateau exits: two-sided p = {fisher_exact(table).pvalue:.3f}")
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="cmd", required=True)
@@ -335,6 +448,16 @@ def main(argv=None) -> None:
     p.add_argument("--first", type=int, default=4, help="also fit the first this many episodes alone")
     p.add_argument("--threads", type=int, default=1)
     p.set_defaults(func=bench_refit)
+    p = sub.add_parser("search", help="policy search outcomes: eager against compiled rollouts")
+    p.add_argument("--experiment", default="dependent_gp")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--starts", type=int, default=48)
+    p.add_argument("--scale", type=float, default=0.05, help="std of the noise added to the initial policy")
+    p.add_argument("--iterations", type=int, default=75)
+    p.add_argument("--threshold", type=float, default=1.0, help="expected return that counts as off the plateau")
+    p.add_argument("--jobs", type=int, default=2, help="processes (starts are split between them)")
+    p.add_argument("--threads", type=int, default=1)
+    p.set_defaults(func=bench_search)
     args = parser.parse_args(argv)
     args.func(args)
 

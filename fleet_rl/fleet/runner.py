@@ -35,7 +35,7 @@ from fleet_rl.fleet.results import EPISODES_CSV, write_results
 from fleet_rl.fleet.trial import Seeding, Trial, TrialSetup
 from fleet_rl.pilco.rollout import check_compiler
 
-__all__ = ["ExperimentPlan", "build_plan", "run_experiment"]
+__all__ = ["ExperimentPlan", "build_plan", "run_experiment", "trial_setup"]
 
 log = logging.getLogger(__name__)
 
@@ -159,7 +159,8 @@ def _new_state(h: str) -> dict:
     }
 
 
-def _setup(plan: ExperimentPlan, t: int, fixed) -> TrialSetup:
+def trial_setup(plan: ExperimentPlan, t: int, fixed: dict) -> TrialSetup:
+    """The :class:`~fleet_rl.fleet.trial.TrialSetup` of ``plan``'s trial ``t`` (``fixed``: fleet agents' samples)."""
     cfg = plan.cfg
     labels = {"experiment": plan.name, "env": plan.base.name, "seed": int(cfg.seed)}
     if plan.sweep:
@@ -233,7 +234,7 @@ def run_experiment(cfg: DictConfig, out_dir: str | Path) -> Path:
     bar = tqdm(total=len(plan.fleets) * per_trial, initial=done, desc=plan.name, unit="episode", disable=not show)
     try:
         for t in range(state["trial"], len(plan.fleets)):
-            trial = Trial(_setup(plan, t, fixed))
+            trial = Trial(trial_setup(plan, t, fixed))
             if state["trial_state"] is not None:
                 trial.restore(state["trial_state"])
             while trial.next_episode <= cfg.episodes:
