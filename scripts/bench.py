@@ -359,6 +359,26 @@ def _search_starts(overrides: list[str], starts: list[int], iterations: int, sca
     return out
 
 
+def _evaluation_seconds(overrides: list[str], threads: int, repeats: int = 10) -> dict[bool, float]:
+    """Median seconds of one expected return + gradient at the unperturbed policy, eager and compiled."""
+    from fleet_rl._malloc import keep_freed_memory
+    from fleet_rl.pilco.search import expected_return
+
+    keep_freed_memory()
+    torch.set_num_threads(threads)
+    policy, terms, spec, horizon = _search_problem(overrides)
+    medians = {}
+    for compiled in (False, True):
+        times = []
+        for _ in range(repeats + 2):  # the first two: compilation and warm-up
+            policy.zero_grad()
+            t0 = time.perf_counter()
+            (-expected_return(policy, terms, spec, horizon, compiled)).backward()
+            times.append(time.perf_counter() - t0)
+        medians[compiled] = sorted(times[2:])[repeats // 2]
+    return medians
+
+
 def bench_search(args) -> None:
     """Eager against compiled policy search on one search problem, from ``--starts`` perturbed starts.
 
@@ -387,6 +407,7 @@ def bench_search(args) -> None:
     with ProcessPoolExecutor(len(chunks), mp_context=spawn) as pool:
         jobs = [pool.submit(_search_starts, overrides, c, args.iterations, args.scale, args.threads) for c in chunks]
         results = sorted(r for job in jobs for r in job.result())
+        per_eval = pool.submit(_evaluation_seconds, overrides, args.threads).result()
     for start in starts:
         pair = {c: (v, s) for st, c, v, s in results if st == start}
         print(
@@ -404,6 +425,10 @@ def bench_search(args) -> None:
             f"{left}/{len(values)}; mean best V {values.mean():.3f}; median {seconds.median():.1f} s per search"
         )
     print(f"  Fisher's exact test, eager vs compiled plateau exits: two-sided p = {fisher_exact(table).pvalue:.3f}")
+    print(
+        f"  one evaluation (expected return + gradient, unperturbed policy, median of 10): "
+        f"eager {per_eval[False] * 1e3:.0f} ms, compiled {per_eval[True] * 1e3:.0f} ms"
+    )
 
 
 def main(argv=None) -> None:

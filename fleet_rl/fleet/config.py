@@ -142,7 +142,7 @@ class OptimConfig:
     plateau: float = 0.01  # the expected return below which a search counts as stuck
     unit_steps: bool = False  # L-BFGS line searches start at the full step after the first
     # torch.compile the rollout steps: 2-3x faster per step, 30-90 s to compile, equal to eager to rounding;
-    # opt-in while its searches' outcomes are compared with the eager ones' (README, "Configs")
+    # opt-in: pendulum runs with it learned worse, for a reason not found (README, "Experiments and sweeps")
     compile: bool = False
 
 
