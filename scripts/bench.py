@@ -395,7 +395,7 @@ def bench_search(args) -> None:
 
     from scipy.stats import fisher_exact
 
-    overrides = [f"+experiment={args.experiment}", f"seed={args.seed}", "threads=1", "progress=false"]
+    overrides = [f"+experiment={args.experiment}", f"seed={args.seed}", f"threads={args.threads}", "progress=false"]
     starts = list(range(args.starts))
     chunks = [starts[i :: args.jobs] for i in range(args.jobs) if starts[i :: args.jobs]]
     print(
