@@ -58,10 +58,15 @@ def optimise_policy(
             best point, so one search can evaluate about twice as often as ``iterations`` in all.
         method: ``"lbfgs"`` (strong-Wolfe line search), ``"minimize"`` (below) or ``"adam"``.
         progress: show a progress bar (default: only when stderr is a terminal).
-        lbfgs_lr: L-BFGS's initial step scale. torch's first step has length ``lr`` whatever the
-            gradient's size; far from the target the saturating reward is flat, and a unit first
-            step can land on a plateau of zero gradient (pilco-matlab's ``minimize`` starts with a
-            step proportional to the gradient). The strong-Wolfe search extrapolates from it.
+        lbfgs_lr: L-BFGS's initial step scale. torch's first step of a round is
+            ``lr * min(1, 1/|g|_1) * (-g)``: of length at most ``lr`` for a large gradient, and
+            ``lr |g|`` once ``|g|_1 < 1``. Far from the target the saturating reward is flat, and a
+            unit first step can land on a plateau of zero gradient (pilco-matlab's ``minimize``
+            starts with a step proportional to the gradient). The strong-Wolfe search extrapolates
+            from it; on a plateau, though, the step can be so short that rounding noise in the
+            rollout's value (about 1e-7 relative on fitted GPs) hides its decrease, and the round
+            fails. A fresh round from the same best point then repeats it exactly, so the search
+            stops (two failures in a row).
         unit_steps: scale only each round's first (steepest-descent) step by ``lbfgs_lr`` and start
             the later line searches at the full quasi-Newton step, as L-BFGS is designed to. With
             ``False`` (the default, what Figures 1 and 2 ran) every line search starts at
