@@ -56,6 +56,8 @@ def optimise_policy(
             the rollout at most 1.5 times as often as the iterations it has left; a round that
             ends on that limit, or on a failed line search, is followed by a fresh round from the
             best point, so one search can evaluate about twice as often as ``iterations`` in all.
+            The search stops after a round that did not improve on its start (a fresh round from
+            the same point would repeat it).
         method: ``"lbfgs"`` (strong-Wolfe line search), ``"minimize"`` (below) or ``"adam"``.
         progress: show a progress bar (default: only when stderr is a terminal).
         lbfgs_lr: L-BFGS's initial step scale. torch's first step of a round is
@@ -65,8 +67,8 @@ def optimise_policy(
             starts with a step proportional to the gradient). The strong-Wolfe search extrapolates
             from it; on a plateau, though, the step can be so short that rounding noise in the
             rollout's value (about 1e-7 relative on fitted GPs) hides its decrease, and the round
-            fails. A fresh round from the same best point then repeats it exactly, so the search
-            stops (two failures in a row).
+            fails. A fresh round from the same best point would repeat it exactly, so the search
+            stops there.
         unit_steps: scale only each round's first (steepest-descent) step by ``lbfgs_lr`` and start
             the later line searches at the full quasi-Newton step, as L-BFGS is designed to. With
             ``False`` (the default, what Figures 1 and 2 ran) every line search starts at
@@ -128,9 +130,11 @@ def optimise_policy(
                 best["value"] = expected_return(policy, gp, spec, horizon).item()
         elif method == "lbfgs":
             # like pilco-matlab's minimize: when a line search fails, restart from the best point
-            # with a fresh (steepest-descent) history; stop after two failures in a row
+            # with a fresh (steepest-descent) history. A round that did not improve on its start
+            # failed at its first (steepest-descent) line search, and a fresh round from that same
+            # point would repeat it exactly (the rollouts are deterministic): stop after one.
             remaining, failures = iterations, 0
-            while remaining > 0 and failures < 2:
+            while remaining > 0 and failures < 1:
                 before, budget = best["value"], int(remaining * 1.5) + 1
                 opt = torch.optim.LBFGS(
                     params,
