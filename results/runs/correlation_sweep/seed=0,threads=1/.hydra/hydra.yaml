@@ -2,7 +2,7 @@ hydra:
   run:
     dir: outputs/runs/${experiment.name}/${hydra.job.override_dirname}
   sweep:
-    dir: /work/main/results/runs
+    dir: results/runs
     subdir: ${experiment.name}/${hydra.job.override_dirname}
   launcher:
     _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
@@ -123,7 +123,7 @@ hydra:
     hydra:
     - hydra/launcher=joblib
     - hydra.launcher.n_jobs=1
-    - hydra.sweep.dir=/work/main/results/runs
+    - hydra.sweep.dir=results/runs
     - hydra.mode=MULTIRUN
     task:
     - seed=0
@@ -162,7 +162,7 @@ hydra:
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/main/results/runs/correlation_sweep/seed=0,threads=1
+    output_dir: /work/sweep/results/runs/correlation_sweep/seed=0,threads=1
     choices:
       experiment: correlation_sweep
       optim: lbfgs

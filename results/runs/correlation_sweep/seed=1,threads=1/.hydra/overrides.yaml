@@ -1,0 +1,3 @@
+- seed=1
+- +experiment=correlation_sweep
+- threads=1
