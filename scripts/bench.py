@@ -335,16 +335,22 @@ def _search_problem(overrides: list[str]):
     return captured[0]
 
 
+def _search_problem_in_worker(overrides: list[str], threads: int):
+    """:func:`_search_problem` in a benchmark worker process: the entry points' heap setting and ``threads``."""
+    from fleet_rl._malloc import keep_freed_memory
+
+    keep_freed_memory()
+    torch.set_num_threads(threads)
+    return _search_problem(overrides)
+
+
 def _search_starts(overrides: list[str], starts: list[int], iterations: int, scale: float, threads: int):
     """Eager and compiled :func:`~fleet_rl.pilco.search.optimise_policy` from each perturbed start (one process)."""
     import copy
 
-    from fleet_rl._malloc import keep_freed_memory
     from fleet_rl.pilco.search import optimise_policy
 
-    keep_freed_memory()
-    torch.set_num_threads(threads)
-    policy0, terms, spec, horizon = _search_problem(overrides)
+    policy0, terms, spec, horizon = _search_problem_in_worker(overrides, threads)
     out = []
     for start in starts:
         for compiled in (False, True):
@@ -361,12 +367,9 @@ def _search_starts(overrides: list[str], starts: list[int], iterations: int, sca
 
 def _evaluation_seconds(overrides: list[str], threads: int, repeats: int = 10) -> dict[bool, float]:
     """Median seconds of one expected return + gradient at the unperturbed policy, eager and compiled."""
-    from fleet_rl._malloc import keep_freed_memory
     from fleet_rl.pilco.search import expected_return
 
-    keep_freed_memory()
-    torch.set_num_threads(threads)
-    policy, terms, spec, horizon = _search_problem(overrides)
+    policy, terms, spec, horizon = _search_problem_in_worker(overrides, threads)
     medians = {}
     for compiled in (False, True):
         times = []

@@ -133,8 +133,8 @@ def optimise_policy(
             # with a fresh (steepest-descent) history. A round that did not improve on its start
             # failed at its first (steepest-descent) line search, and a fresh round from that same
             # point would repeat it exactly (the rollouts are deterministic): stop after one.
-            remaining, failures = iterations, 0
-            while remaining > 0 and failures < 1:
+            remaining = iterations
+            while remaining > 0:
                 before, budget = best["value"], int(remaining * 1.5) + 1
                 opt = torch.optim.LBFGS(
                     params,
@@ -158,8 +158,9 @@ def optimise_policy(
                         opt.step(closure)
                     done = opt.state[params[0]].get("n_iter", 1)
                 remaining -= max(1, done)
-                failures = failures + 1 if best["value"] <= before else 0
                 policy.load_state_dict(best["state"])
+                if best["value"] <= before:
+                    break
         elif method == "minimize":
             _run_minimize(params, closure, iterations)
         elif method == "adam":
