@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import torch
 import torch.utils.checkpoint
 
-from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms, moment_match_ex, prepare
+from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms, check_info, moment_match_ex, prepare
 from fleet_rl.pilco.reward import DEFAULT_WIDTH, REWARD_FORMS, expected_saturating_reward, upright_state
 from fleet_rl.pilco.transforms import trig_moments
 
@@ -348,9 +348,10 @@ def rollout(
         else:
             r, next_mean, next_cov, pol_info, gp_info = advance(*args)
         for info, what in ((pol_info, "policy input"), (gp_info, "GP input")):
-            if bool((info != 0).any()):
-                err = MomentMatchingError("input covariance is not positive semi-definite (or not finite)")
-                raise _failure(t, mean, cov, what, err)
+            try:
+                check_info(info, "input covariance")
+            except MomentMatchingError as err:
+                raise _failure(t, mean, cov, what, err) from None
         if t > 0:
             rewards.append(r)
         mean, cov = next_mean, next_cov
