@@ -89,7 +89,10 @@ def main(argv=None) -> None:
     parser.add_argument(
         "--compile",
         action="store_true",
-        help="torch.compile the rollout steps (2-3x faster per step, equal to eager to rounding; 30-90 s to compile)",
+        help=(
+            "torch.compile the rollout steps (2-3x faster per step, equal to eager to rounding, 30-90 s to "
+            "compile; opt-in: pendulum fleet runs with it learned worse, see the README)"
+        ),
     )
     parser.add_argument(
         "--reward-width", type=float, default=None, help="w of exp(-d^2/w^2) (default: the paper's 0.5)"
