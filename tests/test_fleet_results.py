@@ -353,3 +353,21 @@ def test_pretraining_killed_mid_way_continues_from_its_last_episode(tmp_path, mo
     assert [{k: v for k, v in r.items() if k not in timing} for r in whole["rows"]] == [
         {k: v for k, v in r.items() if k not in timing} for r in resumed["rows"]
     ]
+
+
+def test_summary_gives_no_interval_for_a_single_trial(tmp_path):
+    from fleet_rl.fleet.plots import ci95, summary
+
+    assert np.isnan(ci95([3.0]))
+    assert ci95([1.0, 2.0, 3.0]) == pytest.approx(4.302652729911275 / 3**0.5)  # t(0.975, 2) * sd 1 / sqrt(3)
+    rows = [
+        {"experiment": "naive", "env": "pendulum", "seed": s, "agent": 0, "episode": k, "return": float(s + k)}
+        for s in (0,)
+        for k in range(2)
+    ]
+    write_csv(tmp_path / "pendulum.csv", rows, EPISODE_COLUMNS)
+    corr = [{"seed": 0, "episode": 1, "agent_a": 0, "agent_b": 1, "mass_b": 1.5, "correlation": 0.9}]
+    write_csv(tmp_path / "correlations.csv", corr, CORRELATION_COLUMNS)
+    text = summary(tmp_path)
+    assert "0.00±n/a" in text and "1.00±n/a" in text and "±0.00" not in text
+    assert text.rstrip().endswith("n/a")  # the correlations' std

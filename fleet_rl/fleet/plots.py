@@ -36,11 +36,11 @@ FIGURES = {
 
 
 def ci95(values) -> float:
-    """Half width of the 95% confidence interval of the mean (Student t; 0 for fewer than 2 values)."""
+    """Half width of the 95% confidence interval of the mean (Student t; NaN for fewer than 2 values)."""
     v = np.asarray(values, dtype=float)
     n = len(v)
     if n < 2:
-        return 0.0
+        return math.nan
     return float(stats.t.ppf(0.975, n - 1) * v.std(ddof=1) / math.sqrt(n))
 
 
@@ -79,7 +79,7 @@ def plot_returns(df: pd.DataFrame, experiments: list[str], path: Path, title: st
 def _final_correlations(corr: pd.DataFrame) -> pd.DataFrame:
     last = corr[corr["episode"] == corr.groupby(["seed", "mass_b"])["episode"].transform("max")]
     g = last.groupby("mass_b")["correlation"]
-    return pd.DataFrame({"n": g.size(), "mean": g.mean(), "std": g.std(ddof=1).fillna(0.0)}).reset_index()
+    return pd.DataFrame({"n": g.size(), "mean": g.mean(), "std": g.std(ddof=1)}).reset_index()  # std NaN for 1 trial
 
 
 def plot_correlations(corr: pd.DataFrame, path: Path) -> Path:
@@ -94,6 +94,11 @@ def plot_correlations(corr: pd.DataFrame, path: Path) -> Path:
     return _save(fig, path)
 
 
+def _mean_ci(mean: float, half_width: float) -> str:
+    """``"mean±ci"``, or ``"mean±n/a"`` where one trial gives no interval."""
+    return f"{mean:.2f}±" + ("n/a" if math.isnan(half_width) else f"{half_width:.2f}")
+
+
 def summary(results: str | Path) -> str:
     """A text summary of the collected results (returns per experiment, correlations, most-similar choices)."""
     results = Path(results)
@@ -105,7 +110,7 @@ def summary(results: str | Path) -> str:
         df = pd.read_csv(path, dtype={"shared_with": str})
         t = returns_table(df)
         lines.append(f"{title}: mean return ± 95% CI over trials")
-        wide = t.assign(cell=[f"{m:.2f}±{c:.2f}" for m, c in zip(t["mean"], t["ci95"], strict=True)])
+        wide = t.assign(cell=[_mean_ci(m, c) for m, c in zip(t["mean"], t["ci95"], strict=True)])
         wide = wide.pivot(index="experiment", columns="episode", values="cell")
         wide = wide.reindex(
             [e for e in experiments if e in wide.index] + [e for e in wide.index if e not in experiments]
@@ -121,7 +126,7 @@ def summary(results: str | Path) -> str:
     if path.exists():
         t = _final_correlations(pd.read_csv(path))
         lines.append("Learned C[0, 1] at the last episode, by agent 1's pole mass (mean, std over trials)")
-        lines.append(t.to_string(index=False))
+        lines.append(t.to_string(index=False, na_rep="n/a"))
     return "\n".join(lines).rstrip() + "\n"
 
 
