@@ -130,6 +130,7 @@ def test_collect_and_plot_scripts_write_the_files(tmp_path):
     # most_similar shares with agent 1 unless (k + s) % 3 == 0: 6 of 9 learned episodes
     assert "most_similar chose agent 1 in 67% of 9 learned episodes" in r.stdout
     assert "Upper Bound" not in r.stdout and "upper_bound" in r.stdout
+    assert "upper_bound vs naive:" in r.stdout and "paired by seed" in r.stdout
 
 
 def test_collect_refuses_overlapping_runs(tmp_path):
@@ -371,3 +372,24 @@ def test_summary_gives_no_interval_for_a_single_trial(tmp_path):
     text = summary(tmp_path)
     assert "0.00±n/a" in text and "1.00±n/a" in text and "±0.00" not in text
     assert text.rstrip().endswith("n/a")  # the correlations' std
+
+
+def test_paired_comparisons_use_the_seeds_both_experiments_ran():
+    from scipy import stats
+
+    from fleet_rl.fleet.plots import paired_comparisons, totals
+
+    a_tot, b_tot = [3.0, 5.0, 4.0], [1.0, 2.0, 4.5]
+    rows = []
+    for name, tot in (("naive", a_tot), ("dependent_gp", b_tot + [9.0])):
+        for seed, value in enumerate(tot):
+            for episode, r in ((0, 7.0), (1, value / 2), (2, value / 2)):  # episode 0 is not counted
+                rows.append({"experiment": name, "seed": seed, "agent": 0, "episode": episode, "return": r})
+                rows.append({"experiment": name, "seed": seed, "agent": 1, "episode": episode, "return": 100.0})
+    df = pd.DataFrame(rows)
+    t = totals(df)
+    assert t["naive"].iloc[:3].tolist() == a_tot and np.isnan(t["naive"].iloc[3])
+    (row,) = paired_comparisons(df, ["naive", "dependent_gp"]).itertuples()
+    assert (row.a, row.b, row.seeds, row.a_higher) == ("naive", "dependent_gp", 3, 2)  # seed 3 ran only one
+    assert row.mean_a == pytest.approx(4.0) and row.mean_b == pytest.approx(2.5)
+    assert row.p == pytest.approx(stats.ttest_rel(a_tot, b_tot).pvalue)

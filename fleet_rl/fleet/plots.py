@@ -19,7 +19,17 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 from scipy import stats
 
-__all__ = ["LABELS", "returns_table", "ci95", "plot_returns", "plot_correlations", "summary", "make_figures"]
+__all__ = [
+    "LABELS",
+    "returns_table",
+    "ci95",
+    "totals",
+    "paired_comparisons",
+    "plot_returns",
+    "plot_correlations",
+    "summary",
+    "make_figures",
+]
 
 LABELS = {
     "upper_bound": "Upper Bound",
@@ -49,6 +59,45 @@ def returns_table(df: pd.DataFrame, agent: int = 0) -> pd.DataFrame:
     d = df[df["agent"] == agent]
     g = d.groupby(["experiment", "episode"])["return"]
     return pd.DataFrame({"n": g.size(), "mean": g.mean(), "ci95": g.agg(ci95)}).reset_index()
+
+
+def totals(df: pd.DataFrame, agent: int = 0) -> pd.DataFrame:
+    """Each trial's total return of ``agent`` over the learned episodes (``episode >= 1``).
+
+    Returns a frame indexed by ``seed`` with one column per experiment (NaN where a seed did not run).
+    """
+    d = df[(df["agent"] == agent) & (df["episode"] >= 1)]
+    return d.groupby(["seed", "experiment"])["return"].sum().unstack("experiment")
+
+
+def paired_comparisons(df: pd.DataFrame, experiments: list[str], agent: int = 0) -> pd.DataFrame:
+    """Every pair of ``experiments`` compared on the seeds both ran: total learned return of ``agent``.
+
+    Columns: ``a``, ``b``, ``seeds`` (how many in common), ``mean_a``, ``mean_b``, ``a_higher`` (in how
+    many of those seeds ``a``'s total is higher) and ``p`` (two-sided paired t-test; NaN for fewer
+    than 2 seeds).
+    """
+    t = totals(df, agent)
+    rows = []
+    for i, a in enumerate(experiments):
+        for b in experiments[i + 1 :]:
+            if a not in t or b not in t:
+                continue
+            both = t[[a, b]].dropna()
+            n = len(both)
+            p = float(stats.ttest_rel(both[a], both[b]).pvalue) if n >= 2 else math.nan
+            rows.append(
+                {
+                    "a": a,
+                    "b": b,
+                    "seeds": n,
+                    "mean_a": both[a].mean(),
+                    "mean_b": both[b].mean(),
+                    "a_higher": int((both[a] > both[b]).sum()),
+                    "p": p,
+                }
+            )
+    return pd.DataFrame(rows, columns=["a", "b", "seeds", "mean_a", "mean_b", "a_higher", "p"])
 
 
 def _save(fig: Figure, path: Path) -> Path:
@@ -117,6 +166,17 @@ def summary(results: str | Path) -> str:
         )
         wide.insert(0, "trials", t.groupby("experiment")["n"].min())
         lines.append(wide.to_string())
+        tot = totals(df)
+        cells = {e: _mean_ci(tot[e].mean(), ci95(tot[e].dropna())) for e in wide.index if e in tot}
+        lines.append("total return over the learned episodes: " + ", ".join(f"{e} {c}" for e, c in cells.items()))
+        pairs = paired_comparisons(df, list(wide.index))
+        if len(pairs):
+            lines.append("paired by seed (two-sided paired t-test on the totals):")
+            for r in pairs.itertuples():
+                lines.append(
+                    f"  {r.a} vs {r.b}: {r.mean_a:.2f} vs {r.mean_b:.2f}, {r.a} higher in {r.a_higher} of "
+                    f"{r.seeds} seeds, p = " + ("n/a" if math.isnan(r.p) else f"{r.p:.3f}")
+                )
         if env == "cartpole" and (df["experiment"] == "most_similar").any():
             ms = df[(df["experiment"] == "most_similar") & (df["agent"] == 0) & (df["episode"] > 0)]
             rate = float((ms["shared_with"] == "1").mean()) if len(ms) else float("nan")
