@@ -5,6 +5,7 @@ python scripts/bench.py moments    # moment matching and rollouts, n in {100, 40
 python scripts/bench.py batch      # pendulum rollouts: one start distribution against a batch of 10
 python scripts/bench.py refit CKPT # fit convergence: a learn.py checkpoint's data fitted with 100, 300, 1000 iterations
 python scripts/bench.py search     # policy search, eager against compiled, from perturbed starts of one search problem
+python scripts/bench.py precision  # rounding error of one search problem's expected return (threads, compile, order)
 
 Each n of ``moments`` runs in a fresh process, so the peak memory it prints belongs to that n alone
 (the resident set of the process, libraries included; the imports alone are printed first), and
@@ -294,12 +295,12 @@ def bench_refit(args) -> None:
         print(f"  {k} episodes, n={len(x)}: " + "; ".join(line))
 
 
-def _search_problem(overrides: list[str]):
-    """The policy search an experiment poses at its first learned episode (agent 0's).
+def _search_problem(overrides: list[str], episode: int = 1):
+    """The policy search an experiment poses at learned episode ``episode`` (agent 0's).
 
-    Runs the experiment's random episode and its first model fit through the real trial loop, and
-    captures the arguments of the first policy search instead of running it. Returns
-    ``(policy, terms, spec, horizon)``.
+    Runs the experiment's random episode and its learned episodes before ``episode`` through the
+    real trial loop, then that episode's model fit, and captures the arguments of its first policy
+    search instead of running it. Returns ``(policy, terms, spec, horizon)``.
     """
     from hydra import compose, initialize_config_dir
 
@@ -321,10 +322,11 @@ def _search_problem(overrides: list[str]):
         captured.append((policy, terms, spec, horizon))
         raise _Captured
 
+    trial = trial_module.Trial(trial_setup(plan, 0, {}))
+    for _ in range(episode):  # the random episode and the learned ones before ``episode``
+        trial.step()
     original, trial_module.optimise_with_restarts = trial_module.optimise_with_restarts, capture
     try:
-        trial = trial_module.Trial(trial_setup(plan, 0, {}))
-        trial.step()  # the random episode
         try:
             trial.step()
         except _Captured:
@@ -434,6 +436,110 @@ def bench_search(args) -> None:
     )
 
 
+def bench_precision(args) -> None:
+    """How exactly one search problem's expected return is computed in float64.
+
+    The problem is agent 0's policy search at learned episode ``--episode`` of ``--experiment``
+    (the episodes before it run as the experiment runs them, eagerly). It prints:
+
+    * the expected return ``V`` and how far ``V`` and its gradient move when only the rounding
+      changes: two threads instead of one, the compiled step (``--compile``), and random
+      permutations of the GP's points (``--perms``; the same sums in another order);
+    * for the dynamics GP's diagonal output pairs at three rollout steps, the relative error of the
+      two contractions of :class:`~fleet_rl.models.moments._PairContraction`, ``beta^T Q beta`` and
+      ``sum(K^{-1} ∘ Q)``, against numpy's extended precision (``longdouble``) evaluated from the same
+      float64 inputs, and their condition ``sum |terms| / |result|``.
+    """
+    import copy
+
+    import numpy as np
+
+    import fleet_rl.models.moments as mm
+    from fleet_rl._malloc import keep_freed_memory
+    from fleet_rl.models.moments import PredictiveTerms
+    from fleet_rl.pilco.rollout import rollout
+
+    keep_freed_memory()
+    torch.set_num_threads(1)
+    overrides = [f"+experiment={args.experiment}", f"seed={args.seed}", "threads=1", "progress=false"]
+    policy, terms, spec, horizon = _search_problem(overrides, args.episode)
+    n = terms.inputs.shape[0]
+    print(
+        f"precision: {args.experiment} seed {args.seed}, agent 0's search at learned episode {args.episode}; "
+        f"{n} GP points, horizon {horizon}; max |beta| {terms.beta.abs().max():.3g}, max |K^-1| "
+        f"{terms.k_inv.abs().max():.3g}, length-scales up to {terms.lengthscales.max():.3g}"
+    )
+
+    def value_grad(threads: int = 1, compile: bool = False, gp=terms):
+        torch.set_num_threads(threads)
+        pol = copy.deepcopy(policy)
+        r, _, _ = rollout(pol, gp, spec, horizon, compile=compile)
+        v = r.sum()
+        v.backward()
+        torch.set_num_threads(1)
+        return v.item(), torch.cat([p.grad.reshape(-1) for p in pol.parameters() if p.grad is not None])
+
+    v1, g1 = value_grad()
+    print(f"  V = {v1:.12g}, |dV/dtheta| = {g1.norm():.3g}")
+    for label, kw in [("2 threads", {"threads": 2})] + ([("compiled", {"compile": True})] if args.compile else []):
+        v, g = value_grad(**kw)
+        print(
+            f"  {label:9s}: V differs by {abs(v - v1) / abs(v1):.1e} relative, the gradient by "
+            f"{(g - g1).norm() / g1.norm():.1e} (relative norm)"
+        )
+    gen = torch.Generator().manual_seed(0)
+    values = []
+    with torch.no_grad():
+        for _ in range(args.perms):
+            perm = torch.randperm(n, generator=gen)
+            fields = dict(terms.__dict__, inputs=terms.inputs[perm], beta=terms.beta[:, perm])
+            fields["k_inv"] = terms.k_inv[:, perm][:, :, perm]
+            r, _, _ = rollout(policy, PredictiveTerms(**fields), spec, horizon)
+            values.append(r.sum().item())
+    values = torch.tensor(values, dtype=torch.float64)
+    print(
+        f"  V over {args.perms} permutations of the GP points: std {values.std():.2e}, range "
+        f"{values.max() - values.min():.2e}"
+    )
+
+    if np.finfo(np.longdouble).eps > 1e-18:
+        print("  (numpy's longdouble is not extended precision here: no reference for the contractions)")
+        return
+    captured = []
+    original = mm._PairContraction.apply
+
+    def capture(*a):
+        if a[-1] is not None:  # the dynamics GP's contraction (the policy's has no K^-1)
+            captured.append(a)
+        return original(*a)
+
+    mm._PairContraction.apply = capture
+    try:
+        with torch.no_grad():
+            rollout(policy, terms, spec, horizon)
+    finally:
+        mm._PairContraction.apply = original
+    ld = np.longdouble
+    for step in sorted({0, len(captured) // 2, len(captured) - 1}):
+        u, v, a, bm, wa, wb, k_inv = captured[step]
+        bqb, tr = original(u, v, a, bm, wa, wb, k_inv)
+        for pair in range(k_inv.shape[0]):
+            uu, vv, aa, bb, kk, xa, xb = (
+                x.numpy().astype(ld)
+                for x in (u[0, pair], v[0, pair], a[0, pair], bm[0, pair], k_inv[pair], wa[pair], wb[pair])
+            )
+            q = np.exp(2 * (aa @ bb.T) + uu[:, None] + vv[None, :])
+            ref_b, ref_t = xa @ q @ xb, (kk * q).sum()
+            cond_b = (np.abs(xa)[:, None] * q * np.abs(xb)[None, :]).sum() / abs(ref_b)
+            cond_t = (np.abs(kk) * q).sum() / abs(ref_t)
+            err_b = float((bqb[0, pair].item() - ref_b) / ref_b)
+            err_t = float((tr[0, pair].item() - ref_t) / ref_t)
+            print(
+                f"  step {step + 1:2d}, output {pair}: relative error (condition) of beta^T Q beta "
+                f"{err_b:.1e} ({float(cond_b):.1e}), of sum(K^-1 ∘ Q) {err_t:.1e} ({float(cond_t):.1e})"
+            )
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="cmd", required=True)
@@ -486,6 +592,13 @@ def main(argv=None) -> None:
     p.add_argument("--jobs", type=int, default=2, help="processes (starts are split between them)")
     p.add_argument("--threads", type=int, default=1)
     p.set_defaults(func=bench_search)
+    p = sub.add_parser("precision", help="rounding error of one search problem's expected return")
+    p.add_argument("--experiment", default="dependent_gp")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episode", type=int, default=4, help="learned episode whose search problem is examined")
+    p.add_argument("--perms", type=int, default=8)
+    p.add_argument("--compile", action="store_true", help="also compare the compiled step")
+    p.set_defaults(func=bench_precision)
     args = parser.parse_args(argv)
     args.func(args)
 
