@@ -393,3 +393,39 @@ def test_paired_comparisons_use_the_seeds_both_experiments_ran():
     assert (row.a, row.b, row.seeds, row.a_higher) == ("naive", "dependent_gp", 3, 2)  # seed 3 ran only one
     assert row.mean_a == pytest.approx(4.0) and row.mean_b == pytest.approx(2.5)
     assert row.p == pytest.approx(stats.ttest_rel(a_tot, b_tot).pvalue)
+
+
+def _totals_frame(experiment: str, per_seed: dict[int, float]) -> pd.DataFrame:
+    """Agent 0 rows whose learned episodes 1 and 2 sum to ``per_seed[seed]`` (episode 0 adds 7)."""
+    rows = [
+        {"experiment": experiment, "env": "pendulum", "seed": s, "agent": 0, "episode": k, "return": r}
+        for s, total in per_seed.items()
+        for k, r in ((0, 7.0), (1, total / 2), (2, total / 2))
+    ]
+    return pd.DataFrame(rows)
+
+
+def test_compare_sweeps_pairs_the_common_seeds(tmp_path):
+    from scipy import stats
+
+    from fleet_rl.fleet.plots import compare_sweeps
+
+    a = _totals_frame("dependent_gp", {0: 10.0, 1: 20.0, 2: 30.0, 5: 1.0})
+    b = _totals_frame("dependent_gp", {0: 8.0, 1: 21.0, 2: 25.0, 7: 1.0})
+    r = compare_sweeps(a, b, "dependent_gp")
+    assert (r["seeds"], r["b_lower"]) == (3, 2)
+    assert r["mean_a"] == pytest.approx(20.0) and r["mean_b"] == pytest.approx(18.0)
+    assert r["p"] == pytest.approx(stats.ttest_rel([10, 20, 30], [8, 21, 25]).pvalue)
+    with pytest.raises(ValueError, match="b holds no 'dependent_gp' runs"):
+        compare_sweeps(a, _totals_frame("naive", {0: 1.0}), "dependent_gp")
+
+    write_csv(tmp_path / "a.csv", a.to_dict("records"), EPISODE_COLUMNS)
+    write_csv(tmp_path / "b.csv", b.to_dict("records"), EPISODE_COLUMNS)
+    script = [sys.executable, str(ROOT / "scripts" / "compare.py"), "--a", str(tmp_path / "a.csv")]
+    r = subprocess.run(script + ["--b", str(tmp_path / "b.csv")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "3 seeds in common" in r.stdout and "b lower in 2 of 3" in r.stdout
+    r = subprocess.run(
+        script + ["--b", str(tmp_path / "b.csv"), "--experiment", "naive"], capture_output=True, text=True
+    )
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "holds no 'naive' runs" in r.stderr

@@ -25,6 +25,7 @@ __all__ = [
     "ci95",
     "totals",
     "paired_comparisons",
+    "compare_sweeps",
     "plot_returns",
     "plot_correlations",
     "summary",
@@ -98,6 +99,36 @@ def paired_comparisons(df: pd.DataFrame, experiments: list[str], agent: int = 0)
                 }
             )
     return pd.DataFrame(rows, columns=["a", "b", "seeds", "mean_a", "mean_b", "a_higher", "p"])
+
+
+def compare_sweeps(a: pd.DataFrame, b: pd.DataFrame, experiment: str, agent: int = 0) -> dict:
+    """One experiment run two ways (e.g. two settings, or two code versions), paired by seed.
+
+    ``a`` and ``b`` are collected result frames; only ``experiment``'s rows count, and only the seeds
+    both hold. Returns ``seeds``, ``mean_a``, ``sd_a``, ``mean_b``, ``sd_b``, ``b_lower`` (in how many
+    seeds ``b``'s total learned return is lower) and ``p`` (two-sided paired t-test; NaN for fewer
+    than 2 seeds).
+
+    Raises:
+        ValueError: if ``experiment`` is missing from ``a`` or ``b``.
+    """
+    tot = []
+    for name, df in (("a", a), ("b", b)):
+        t = totals(df, agent)
+        if experiment not in t:
+            raise ValueError(f"{name} holds no {experiment!r} runs (it has: {', '.join(t.columns) or 'none'})")
+        tot.append(t[experiment].dropna())
+    both = pd.concat(tot, axis=1, keys=["a", "b"], join="inner")
+    n = len(both)
+    return {
+        "seeds": n,
+        "mean_a": both["a"].mean(),
+        "sd_a": both["a"].std(ddof=1),
+        "mean_b": both["b"].mean(),
+        "sd_b": both["b"].std(ddof=1),
+        "b_lower": int((both["b"] < both["a"]).sum()),
+        "p": float(stats.ttest_rel(both["a"], both["b"]).pvalue) if n >= 2 else math.nan,
+    }
 
 
 def _save(fig: Figure, path: Path) -> Path:
