@@ -1,0 +1,4 @@
+- seed=14
+- optim.compile=True
+- +experiment=dependent_gp
+- threads=1

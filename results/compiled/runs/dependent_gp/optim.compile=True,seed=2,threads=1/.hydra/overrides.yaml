@@ -1,0 +1,4 @@
+- seed=2
+- +experiment=dependent_gp
+- threads=1
+- optim.compile=True

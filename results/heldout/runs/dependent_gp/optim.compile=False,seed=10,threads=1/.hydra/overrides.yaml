@@ -1,0 +1,4 @@
+- seed=10
+- optim.compile=False
+- +experiment=dependent_gp
+- threads=1

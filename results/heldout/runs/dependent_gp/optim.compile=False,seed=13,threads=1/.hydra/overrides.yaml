@@ -1,0 +1,4 @@
+- seed=13
+- optim.compile=False
+- +experiment=dependent_gp
+- threads=1

@@ -1,0 +1,4 @@
+- seed=16
+- optim.compile=False
+- +experiment=dependent_gp
+- threads=1

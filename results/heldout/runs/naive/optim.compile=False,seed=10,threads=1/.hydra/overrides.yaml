@@ -1,0 +1,4 @@
+- seed=10
+- +experiment=naive
+- threads=1
+- optim.compile=False

@@ -1,0 +1,4 @@
+- seed=12
+- +experiment=naive
+- threads=1
+- optim.compile=False
