@@ -1,0 +1,4 @@
+- seed=16
+- +experiment=upper_bound
+- threads=1
+- optim.compile=False

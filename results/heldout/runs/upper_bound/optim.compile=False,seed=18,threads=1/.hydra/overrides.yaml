@@ -1,0 +1,4 @@
+- seed=18
+- +experiment=upper_bound
+- threads=1
+- optim.compile=False
