@@ -1,0 +1,3 @@
+- seed=2
+- +experiment=correlation_sweep
+- threads=1
