@@ -71,6 +71,11 @@ def totals(df: pd.DataFrame, agent: int = 0) -> pd.DataFrame:
     return d.groupby(["seed", "experiment"])["return"].sum().unstack("experiment")
 
 
+def _paired_t(x: pd.Series, y: pd.Series) -> float:
+    """Two-sided paired t-test p-value of two aligned series (NaN for fewer than 2 pairs)."""
+    return float(stats.ttest_rel(x, y).pvalue) if len(x) >= 2 else math.nan
+
+
 def paired_comparisons(df: pd.DataFrame, experiments: list[str], agent: int = 0) -> pd.DataFrame:
     """Every pair of ``experiments`` compared on the seeds both ran: total learned return of ``agent``.
 
@@ -85,17 +90,15 @@ def paired_comparisons(df: pd.DataFrame, experiments: list[str], agent: int = 0)
             if a not in t or b not in t:
                 continue
             both = t[[a, b]].dropna()
-            n = len(both)
-            p = float(stats.ttest_rel(both[a], both[b]).pvalue) if n >= 2 else math.nan
             rows.append(
                 {
                     "a": a,
                     "b": b,
-                    "seeds": n,
+                    "seeds": len(both),
                     "mean_a": both[a].mean(),
                     "mean_b": both[b].mean(),
                     "a_higher": int((both[a] > both[b]).sum()),
-                    "p": p,
+                    "p": _paired_t(both[a], both[b]),
                 }
             )
     return pd.DataFrame(rows, columns=["a", "b", "seeds", "mean_a", "mean_b", "a_higher", "p"])
@@ -119,15 +122,14 @@ def compare_sweeps(a: pd.DataFrame, b: pd.DataFrame, experiment: str, agent: int
             raise ValueError(f"{name} holds no {experiment!r} runs (it has: {', '.join(t.columns) or 'none'})")
         tot.append(t[experiment].dropna())
     both = pd.concat(tot, axis=1, keys=["a", "b"], join="inner")
-    n = len(both)
     return {
-        "seeds": n,
+        "seeds": len(both),
         "mean_a": both["a"].mean(),
         "sd_a": both["a"].std(ddof=1),
         "mean_b": both["b"].mean(),
         "sd_b": both["b"].std(ddof=1),
         "b_lower": int((both["b"] < both["a"]).sum()),
-        "p": float(stats.ttest_rel(both["a"], both["b"]).pvalue) if n >= 2 else math.nan,
+        "p": _paired_t(both["a"], both["b"]),
     }
 
 
