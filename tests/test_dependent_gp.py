@@ -189,7 +189,15 @@ def test_marginal_likelihood_matches_gpytorch_and_gradcheck():
     assert torch.autograd.gradcheck(f, (ls, sf2, sn2, b))
 
 
-@pytest.mark.parametrize("kwargs, msg", [(dict(num_inducing=0), "num_inducing"), (dict(sparse_threshold=-1), "sparse")])
+@pytest.mark.parametrize(
+    "kwargs, msg",
+    [
+        (dict(num_inducing=0), "num_inducing"),
+        (dict(sparse_threshold=-1), "sparse"),
+        (dict(inducing_jitter=-1e-6), "inducing_jitter"),
+        (dict(inducing_jitter=float("nan")), "inducing_jitter"),
+    ],
+)
 def test_bad_sparse_settings(kwargs, msg):
     with pytest.raises(ValueError, match=msg):
         DependentGP(2, **kwargs)

@@ -187,6 +187,9 @@ def test_keys_added_at_their_old_behaviour_keep_the_config_hash():
     assert config_hash(OmegaConf.merge(old, {"policy": {"noisy_input": True}})) != config_hash(old)
     assert config_hash(OmegaConf.merge(old, {"optim": {"compile": False}})) == config_hash(old)
     assert config_hash(OmegaConf.merge(old, {"optim": {"compile": True}})) != config_hash(old)
+    old = OmegaConf.merge(old, {"model": {"num_inducing": 300}})  # plain FITC before the ridge existed
+    assert config_hash(OmegaConf.merge(old, {"model": {"inducing_jitter": 0.0}})) == config_hash(old)
+    assert config_hash(OmegaConf.merge(old, {"model": {"inducing_jitter": 1e-6}})) != config_hash(old)
 
 
 def test_compile_key_at_false_keeps_the_pretraining_cache_key():
@@ -205,6 +208,20 @@ def test_compile_key_at_false_keeps_the_pretraining_cache_key():
         del before.optim["compile"]  # the config as it was before the key existed
         keys["before"] = pretrain_key(before, base, 1)
     assert keys["false"] == keys["before"] != keys["true"]
+
+
+def test_inducing_jitter_enters_the_pretraining_key_only_where_fitc_is_used():
+    """The paper's cart-pole pre-training (at most 7 x 40 = 280 samples) never reaches FITC's 300."""
+    from fleet_rl.fleet.pretrain import pretrain_key
+    from fleet_rl.fleet.runner import build_plan
+
+    def key(*overrides):
+        cfg = _compose("+experiment=all_agents", "seed=0", "cache_dir=cache", *overrides)
+        return pretrain_key(cfg, build_plan(cfg).base, 1)
+
+    assert key("model.inducing_jitter=0") == key() == key("model.inducing_jitter=1e-4")
+    fitc = "model.sparse_threshold=100"
+    assert key(fitc, "model.inducing_jitter=0") != key(fitc) != key(fitc, "model.inducing_jitter=1e-4")
 
 
 def test_learn_script_keeps_rows_of_other_processes(tmp_path):

@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import pytest
 import torch
 from conftest import reference_vectors
@@ -148,9 +150,39 @@ def test_sparse_with_all_points_inducing_equals_full_model():
     mean, cov = torch.tensor([0.1, -0.2, 0.3]), 0.2 * torch.eye(3)
     full = moment_match(m.predictive_terms(2, sparse=False), mean[None], cov[None])
     m.num_inducing = 60  # every training point is inducing
+    m.inducing_jitter = 0.0  # plain FITC
     sparse = moment_match(m.predictive_terms(2, sparse=True), mean[None], cov[None])
     for a, b in zip(full, sparse, strict=True):
         torch.testing.assert_close(a, b, atol=1e-8, rtol=0)
+    m.inducing_jitter, m._sparse = 1e-6, None  # the default ridge is a small perturbation (1.1e-5 here)
+    ridged = moment_match(m.predictive_terms(2, sparse=True), mean[None], cov[None])
+    for a, b in zip(full, ridged, strict=True):
+        torch.testing.assert_close(a, b, atol=1e-4, rtol=0)
+
+
+def _ill_conditioned_fitc(jitter):
+    """The pooled cart-pole fleet model (5 agents, n = 1360) whose plain FITC moments broke a run."""
+    d = torch.load(Path(__file__).parent / "data" / "fitc_ill_conditioned.pt")
+    m = DependentGP(5, coupling="pooled", inducing_jitter=jitter).set_data(d["inputs"], d["targets"], d["agents"])
+    m.set_hyperparameters(d["lengthscales"], d["signal_variances"], d["noise_variances"])
+    return m, d["input_mean"], d["input_cov"]
+
+
+def test_inducing_ridge_keeps_the_digits_of_an_ill_conditioned_fitc():
+    # all_agents seed 2, episode 2: 300 of 1360 near-duplicate cart-pole inputs; output 2's
+    # lengthscales are long, so K_mm^{-1} - Σ^{-1} reaches 1e14 and plain FITC's variance is noise
+    m, mean, cov = _ill_conditioned_fitc(0.0)
+    exact = moment_match(m.predictive_terms(0, sparse=False), mean, cov)[1].diagonal(dim1=-2, dim2=-1)
+    plain = moment_match(m.predictive_terms(0, sparse=True), mean, cov)[1].diagonal(dim1=-2, dim2=-1)
+    assert m.predictive_terms(0, sparse=True).k_inv.abs().max() > 1e13
+    assert (plain[0, 2] - exact[0, 2]).abs() > 10 * exact[0, 2]
+    m, mean, cov = _ill_conditioned_fitc(1e-6)  # the default
+    terms = m.predictive_terms(0)
+    assert m.uses_sparse() and terms.k_inv.abs().max() < 1e7
+    mu, sigma, _ = moment_match(terms, mean, cov)
+    assert (torch.linalg.eigvalsh(sigma) > 0).all()
+    # FITC's own approximation error (300 of 1360 points) is a few per cent; rounding no longer adds to it
+    torch.testing.assert_close(sigma.diagonal(dim1=-2, dim2=-1), exact, rtol=0.06, atol=0)
 
 
 def test_sparse_is_the_default_above_the_threshold():

@@ -49,6 +49,7 @@ _ADDED_DEFAULTS = {
     ("policy", "trig_lengthscale"): 1.0,
     ("policy", "noisy_input"): False,
     ("optim", "compile"): False,
+    ("model", "inducing_jitter"): 0.0,
 }
 
 

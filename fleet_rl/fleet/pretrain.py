@@ -63,8 +63,19 @@ def _optim_cfg(cfg: DictConfig) -> DictConfig:
     return OmegaConf.create(optim)
 
 
+def _uses_fitc(cfg: DictConfig) -> bool:
+    """Whether any of the pre-training's model fits (at most ``episodes * horizon`` samples) is
+    large enough for FITC moment matching."""
+    threshold = cfg.model.get("sparse_threshold")
+    return threshold is not None and int(cfg.pretrain.episodes) * int(cfg.pretrain.horizon) > int(threshold)
+
+
 def pretrain_key(cfg: DictConfig, fleet: FleetEnv, agent: int) -> str:
-    """Hash of everything that determines fleet agent ``agent``'s pre-training samples."""
+    """Hash of everything that determines fleet agent ``agent``'s pre-training samples.
+
+    FITC's ``model.inducing_jitter`` enters only where the pre-training uses FITC at all, so that
+    its introduction leaves the keys of exact-only pre-training (the paper's cart-pole) unchanged.
+    """
     settings = {
         "version": PRETRAIN_VERSION,
         "env": fleet.name,
@@ -77,6 +88,8 @@ def pretrain_key(cfg: DictConfig, fleet: FleetEnv, agent: int) -> str:
         "optim": _container(_optim_cfg(cfg)),
         "threads": int(cfg.threads),
     }
+    if not _uses_fitc(cfg):
+        settings["model"].pop("inducing_jitter", None)
     return stable_hash(drop_added_defaults(settings, _ADDED_DEFAULTS))
 
 

@@ -89,6 +89,13 @@ class DependentGP(torch.nn.Module):
             pilco-matlab does for ``n > 300``. The inducing inputs are a random subset (seeded by
             ``inducing_seed``) of the training inputs with their agent labels; the hyperparameters
             are those of the exact marginal-likelihood fit.
+        inducing_jitter: ridge added to the inducing inputs' kernel matrix, relative to each
+            output's signal variance: ``K_mm + inducing_jitter * alpha_e^2 I`` (pilco-matlab's FITC
+            adds an absolute ``1e-6``). Without it ``K_mm`` of a smooth output (long lengthscales,
+            300 of thousands of points) has condition numbers near ``1e16``; the weights
+            ``K_mm^{-1} - Σ^{-1}`` then reach ``1e15`` and the moment-matched variance loses all
+            its digits (it came out as ``-0.25`` in a cart-pole fleet run). ``0`` gives the plain
+            FITC, which equals the exact GP when every point is inducing.
 
     Shapes:
         ``fit(inputs [n, D], targets [n, E], agents [n])``;
@@ -109,6 +116,7 @@ class DependentGP(torch.nn.Module):
         sparse_threshold: int | None = 300,
         num_inducing: int = 300,
         inducing_seed: int = 0,
+        inducing_jitter: float = 1e-6,
     ):
         super().__init__()
         if not isinstance(num_agents, int) or num_agents < 1:
@@ -133,6 +141,9 @@ class DependentGP(torch.nn.Module):
         self.sparse_threshold = sparse_threshold
         self.num_inducing = int(num_inducing)
         self.inducing_seed = int(inducing_seed)
+        if not (isinstance(inducing_jitter, int | float) and math.isfinite(inducing_jitter) and inducing_jitter >= 0):
+            raise ValueError(f"inducing_jitter must be a finite number >= 0, got {inducing_jitter!r}")
+        self.inducing_jitter = float(inducing_jitter)
         self._sparse: Posterior | None = None
         self._inducing: torch.Tensor | None = None
         self._gp: _BatchedExactGP | None = None
@@ -468,8 +479,9 @@ class DependentGP(torch.nn.Module):
         """FITC factorisation: ``(inducing indices [M], Posterior(chol, beta [E, M], k_inv [E, M, M]))``.
 
         ``beta = Σ^{-1} K_mn Λ^{-1} y`` and ``k_inv = K_mm^{-1} - Σ^{-1}`` with
-        ``Σ = K_mm + K_mn Λ^{-1} K_nm`` and ``Λ = diag(K_nn - Q_nn) + σ^2 I``; with every training point
-        inducing this is the exact GP.
+        ``Σ = K_mm + K_mn Λ^{-1} K_nm`` and ``Λ = diag(K_nn - Q_nn) + σ^2 I``, where ``K_mm`` carries
+        the ridge ``inducing_jitter * alpha_e^2 I``; with every training point inducing and no
+        ridge this is the exact GP.
 
         Args:
             inducing: optional ``[M]`` indices of training points to use as inducing inputs.
@@ -490,6 +502,7 @@ class DependentGP(torch.nn.Module):
             z, tz = x[inducing], t[inducing]
             e_idx = torch.arange(self.num_outputs)[:, None, None]
             kmm = se_ard(z, z, ls, sf2) * corr[e_idx, tz[None, :, None], tz[None, None, :]]
+            kmm = kmm + torch.diag_embed((self.inducing_jitter * sf2)[:, None].expand(-1, len(inducing)))
             kmn = se_ard(z, x, ls, sf2) * corr[e_idx, tz[None, :, None], t[None, None, :]]
             lm = self._cholesky(kmm)
             v = torch.linalg.solve_triangular(lm, kmn, upper=False)  # [E, M, n]
