@@ -174,6 +174,20 @@ def test_nan_in_rollout_raises_with_step():
         optimise_policy(pol, gp, spec, horizon=4, iterations=2, progress=False)
 
 
+def test_negative_gp_variance_is_reported_as_such():
+    """A model whose weighted inverse overshoots (as an ill-conditioned FITC did) predicts a negative
+    variance; the next step's error names the indefinite state covariance and the output."""
+    spec = TaskSpec.pendulum()
+    gp = _toy_gp(spec)
+    k_inv = gp.k_inv.clone()
+    k_inv[1] = 50.0 * torch.eye(k_inv.shape[-1])  # tr(K^-1 Q) far above the signal variance
+    gp.k_inv = k_inv
+    pol = RBFPolicy(3, 1, u_max=2.5, generator=torch.Generator().manual_seed(0))
+    msg = r"step 1: the state covariance after step 0 is indefinite .*output\(s\) \[1\]"
+    with pytest.raises(RolloutError, match=msg):
+        rollout(pol, gp, spec, horizon=4)
+
+
 @pytest.mark.parametrize("method", ["lbfgs", "minimize"])
 def test_policy_search_improves_expected_return(method):
     spec = TaskSpec.pendulum()

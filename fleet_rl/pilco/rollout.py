@@ -196,10 +196,22 @@ def _bad_outputs(mean: torch.Tensor, cov: torch.Tensor) -> list[int]:
 
 
 def _failure(step: int, mean: torch.Tensor, cov: torch.Tensor, what: str, err: Exception) -> RolloutError:
-    """A :class:`RolloutError` naming where the rollout broke: the first non-finite state, or ``what``."""
+    """A :class:`RolloutError` naming where the rollout broke: the first non-finite state, a state
+    covariance ``[B, S, S]`` that a GP step left indefinite, or ``what``."""
     outs = _bad_outputs(mean, cov)
     if outs:
         return RolloutError(f"non-finite state distribution after rollout step {step - 1}: GP output(s) {outs}")
+    if step > 0:
+        with torch.no_grad():
+            low = torch.linalg.eigvalsh(0.5 * (cov + cov.mT)).amin()
+            negative = (torch.diagonal(cov, dim1=-2, dim2=-1) < 0).any(0).nonzero().flatten().tolist()
+        if low < 0:
+            return RolloutError(
+                f"{what} at rollout step {step}: the state covariance after step {step - 1} is indefinite "
+                f"(smallest eigenvalue {low.item():.3g}; negative variance of GP output(s) {negative}): the "
+                "dynamics GP's moment matching lost its digits (an ill-conditioned model; with FITC, a "
+                "larger model.inducing_jitter)"
+            )
     return RolloutError(f"{what} at rollout step {step}: {err}")
 
 
