@@ -11,13 +11,8 @@ in how many seeds ``b`` is lower, and a two-sided paired t-test.
 import argparse
 import sys
 
-import pandas as pd
-
 from fleet_rl.fleet.plots import compare_sweeps
-
-
-def _read(paths: list[str]) -> pd.DataFrame:
-    return pd.concat([pd.read_csv(p, dtype={"shared_with": str}) for p in paths], ignore_index=True)
+from fleet_rl.fleet.results import read_episodes
 
 
 def main() -> None:
@@ -29,7 +24,7 @@ def main() -> None:
     parser.add_argument("--labels", nargs=2, default=["a", "b"], metavar=("A", "B"))
     args = parser.parse_args()
     try:
-        r = compare_sweeps(_read(args.a), _read(args.b), args.experiment, args.agent)
+        r = compare_sweeps(read_episodes(*args.a), read_episodes(*args.b), args.experiment, args.agent)
     except (OSError, ValueError) as err:
         print(f"compare: error: {err}", file=sys.stderr)
         sys.exit(2)

@@ -22,6 +22,7 @@ from fleet_rl.fleet.results import (
     EPISODES_CSV,
     STATUS_JSON,
     atomic_write_text,
+    read_episodes,
 )
 
 __all__ = ["find_runs", "collect"]
@@ -74,7 +75,7 @@ def collect(roots, out_dir: str | Path = "results", finished_only: bool = False)
                 log.info("run %s is not finished: left out", run)
                 continue
             log.warning("run %s is not finished: its rows so far are included", run)
-        episodes.append(pd.read_csv(run / EPISODES_CSV, dtype={"shared_with": str}))
+        episodes.append(read_episodes(run / EPISODES_CSV))
         if (run / CORRELATIONS_CSV).exists():
             correlations.append(pd.read_csv(run / CORRELATIONS_CSV))
     if not episodes:

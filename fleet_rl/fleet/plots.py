@@ -19,6 +19,8 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 from scipy import stats
 
+from fleet_rl.fleet.results import read_episodes
+
 __all__ = [
     "LABELS",
     "returns_table",
@@ -189,7 +191,7 @@ def summary(results: str | Path) -> str:
         path = results / f"{env}.csv"
         if not path.exists():
             continue
-        df = pd.read_csv(path, dtype={"shared_with": str})
+        df = read_episodes(path)
         t = returns_table(df)
         lines.append(f"{title}: mean return ± 95% CI over trials")
         wide = t.assign(cell=[_mean_ci(m, c) for m, c in zip(t["mean"], t["ci95"], strict=True)])
@@ -230,7 +232,7 @@ def make_figures(results: str | Path) -> list[Path]:
     for env, (name, experiments, title) in FIGURES.items():
         path = results / f"{env}.csv"
         if path.exists():
-            out.append(plot_returns(pd.read_csv(path, dtype={"shared_with": str}), experiments, results / name, title))
+            out.append(plot_returns(read_episodes(path), experiments, results / name, title))
     if (results / "correlations.csv").exists():
         corr = pd.read_csv(results / "correlations.csv")
         out.append(plot_correlations(corr, results / "figure2_correlations.png"))

@@ -23,6 +23,7 @@ __all__ = [
     "STATUS_JSON",
     "atomic_write_bytes",
     "atomic_write_text",
+    "read_episodes",
     "write_csv",
     "write_json",
     "write_results",
@@ -88,6 +89,14 @@ def write_csv(path: str | os.PathLike, rows: list[dict], columns: list[str]) -> 
     for row in rows:
         writer.writerow([_cell(row.get(c)) for c in columns])
     atomic_write_text(path, buf.getvalue())
+
+
+def read_episodes(*paths: str | os.PathLike):
+    """The episode rows of ``episodes.csv`` files or collected CSVs, concatenated (a pandas
+    ``DataFrame``). ``shared_with`` is read as text (``"1"``, ``"1|2|3|4"`` or missing), not as a number."""
+    import pandas as pd
+
+    return pd.concat([pd.read_csv(p, dtype={"shared_with": str}) for p in paths], ignore_index=True)
 
 
 def write_json(path: str | os.PathLike, obj) -> None:
