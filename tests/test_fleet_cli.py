@@ -51,6 +51,10 @@ def _chains(tmp: Path) -> dict[str, list[tuple[str, list[str]]]]:
             run("finished", *dep, dir_name="dependent_gp"),
             run("other_kind", *dep, "optim.compile=true", dir_name="dependent_gp"),
         ],
+        "plain_fitc": [
+            run("plain_fitc", *dep, "model.inducing_jitter=0"),
+            run("ridged", *dep, dir_name="plain_fitc"),
+        ],
         "again": [run("again", *dep)],
         "sweep": [run("sweep", *sweep)],
         "sweep_killed": [
@@ -204,6 +208,18 @@ def test_run_of_the_other_rollout_kind_says_which_flag_continues_it(runs):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "pass optim.compile=false to continue it" in lines[0], r.stderr
     assert (tmp / "dependent_gp" / "episodes.csv").read_bytes() == before
+
+
+def test_plain_fitc_run_says_which_setting_continues_it(runs):
+    """A run directory written before FITC's ridge existed (plain FITC) is not continued with the ridge."""
+    tmp, results = runs
+    _ok(runs, "plain_fitc")
+    before = (tmp / "plain_fitc" / "episodes.csv").read_bytes()
+    r = results["ridged"]
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "pass model.inducing_jitter=0 to continue it" in lines[0], r.stderr
+    assert (tmp / "plain_fitc" / "episodes.csv").read_bytes() == before
 
 
 def test_finished_run_is_skipped(runs):

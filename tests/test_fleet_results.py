@@ -212,6 +212,8 @@ def test_compile_key_at_false_keeps_the_pretraining_cache_key():
 
 def test_inducing_jitter_enters_the_pretraining_key_only_where_fitc_is_used():
     """The paper's cart-pole pre-training (at most 7 x 40 = 280 samples) never reaches FITC's 300."""
+    from omegaconf import OmegaConf
+
     from fleet_rl.fleet.pretrain import pretrain_key
     from fleet_rl.fleet.runner import build_plan
 
@@ -222,6 +224,11 @@ def test_inducing_jitter_enters_the_pretraining_key_only_where_fitc_is_used():
     assert key("model.inducing_jitter=0") == key() == key("model.inducing_jitter=1e-4")
     fitc = "model.sparse_threshold=100"
     assert key(fitc, "model.inducing_jitter=0") != key(fitc) != key(fitc, "model.inducing_jitter=1e-4")
+    # plain FITC (0) keeps the keys of entries written before the key existed
+    cfg = _compose("+experiment=all_agents", "seed=0", "cache_dir=cache", fitc)
+    before = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True, enum_to_str=True))
+    del before.model["inducing_jitter"]
+    assert pretrain_key(before, build_plan(cfg).base, 1) == key(fitc, "model.inducing_jitter=0")
 
 
 def test_learn_script_keeps_rows_of_other_processes(tmp_path):

@@ -154,7 +154,7 @@ def test_sparse_with_all_points_inducing_equals_full_model():
     sparse = moment_match(m.predictive_terms(2, sparse=True), mean[None], cov[None])
     for a, b in zip(full, sparse, strict=True):
         torch.testing.assert_close(a, b, atol=1e-8, rtol=0)
-    m.inducing_jitter, m._sparse = 1e-6, None  # the default ridge is a small perturbation (1.1e-5 here)
+    m.inducing_jitter = 1e-6  # the default ridge is a small perturbation (1.1e-5 here)
     ridged = moment_match(m.predictive_terms(2, sparse=True), mean[None], cov[None])
     for a, b in zip(full, ridged, strict=True):
         torch.testing.assert_close(a, b, atol=1e-4, rtol=0)
@@ -170,7 +170,7 @@ def _ill_conditioned_fitc(jitter):
 
 def test_inducing_ridge_keeps_the_digits_of_an_ill_conditioned_fitc():
     # all_agents seed 2, episode 2: 300 of 1360 near-duplicate cart-pole inputs; output 2's
-    # lengthscales are long, so K_mm^{-1} - Σ^{-1} reaches 1e14 and plain FITC's variance is noise
+    # lengthscales are long, so K_mm^{-1} - Σ^{-1} reaches 1e15 and plain FITC's variance is noise
     m, mean, cov = _ill_conditioned_fitc(0.0)
     exact = moment_match(m.predictive_terms(0, sparse=False), mean, cov)[1].diagonal(dim1=-2, dim2=-1)
     plain = moment_match(m.predictive_terms(0, sparse=True), mean, cov)[1].diagonal(dim1=-2, dim2=-1)

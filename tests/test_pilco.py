@@ -183,7 +183,7 @@ def test_negative_gp_variance_is_reported_as_such():
     k_inv[1] = 50.0 * torch.eye(k_inv.shape[-1])  # tr(K^-1 Q) far above the signal variance
     gp.k_inv = k_inv
     pol = RBFPolicy(3, 1, u_max=2.5, generator=torch.Generator().manual_seed(0))
-    msg = r"step 1: the state covariance after step 0 is indefinite .*output\(s\) \[1\]"
+    msg = r"step 1: .*; the state covariance after step 0 is indefinite .*output\(s\) \[1\]"
     with pytest.raises(RolloutError, match=msg):
         rollout(pol, gp, spec, horizon=4)
 

@@ -44,7 +44,7 @@ PRETRAIN_VERSION = 1  # bump when the pre-training procedure changes, to invalid
 
 # keys added after cache entries were committed, at the value that reproduces those entries: at that
 # value they are left out of the key (as fleet_rl.fleet.checkpoint's _ADDED_DEFAULTS for run dirs)
-_ADDED_DEFAULTS = {("optim", "compile"): False}
+_ADDED_DEFAULTS = {("optim", "compile"): False, ("model", "inducing_jitter"): 0.0}
 
 
 def _container(node) -> dict:

@@ -191,6 +191,23 @@ def _summary(rows: list[dict]) -> str:
     return f"{', '.join(parts)}; n={r0['n_train']}, fit {r0['fit_seconds']:.1f} s, policy {r0['policy_seconds']:.1f} s"
 
 
+def _started_with(cfg: DictConfig, ckpt: Path) -> str | None:
+    """The overrides (``"key=value ..."``) under which the run in ``ckpt`` was started, if it differs
+    from ``cfg`` only in the kind of rollout steps (``optim.compile``) or in FITC's ridge (plain FITC,
+    ``model.inducing_jitter=0``, before the ridge existed); else ``None``."""
+    flips = [{("optim", "compile"): not cfg.optim.compile}]
+    if float(cfg.model.get("inducing_jitter", 0.0)) != 0.0:
+        flips += [{("model", "inducing_jitter"): 0}, {**flips[0], ("model", "inducing_jitter"): 0}]
+    stored = torch.load(ckpt, weights_only=True).get("config_hash")
+    for flip in flips:
+        other = cfg.copy()
+        for (group, key), value in flip.items():
+            other[group][key] = value
+        if config_hash(other) == stored:
+            return " ".join(f"{g}.{k}={str(v).lower()}" for (g, k), v in flip.items())
+    return None
+
+
 def run_experiment(cfg: DictConfig, out_dir: str | Path) -> Path:
     """Run (or continue, or skip if finished) the experiment ``cfg`` in ``out_dir``; return ``episodes.csv``."""
     out_dir = Path(out_dir)
@@ -200,17 +217,9 @@ def run_experiment(cfg: DictConfig, out_dir: str | Path) -> Path:
     try:
         state = load_state(ckpt, h) or _new_state(h)
     except ValueError:
-        other = cfg.copy()
-        other.optim.compile = not cfg.optim.compile
-        try:  # the same run with the other kind of rollout steps?
-            same_run = load_state(ckpt, config_hash(other)) is not None
-        except ValueError:
-            same_run = False
-        if same_run:
-            flag = str(not cfg.optim.compile).lower()
-            raise ValueError(
-                f"{ckpt} holds this run with optim.compile={flag}: pass optim.compile={flag} to continue it"
-            ) from None
+        started = _started_with(cfg, ckpt)
+        if started:
+            raise ValueError(f"{ckpt} holds this run with {started}: pass {started} to continue it") from None
         raise
     csv_path = out_dir / EPISODES_CSV
     if state["finished"]:

@@ -145,6 +145,7 @@ class DependentGP(torch.nn.Module):
             raise ValueError(f"inducing_jitter must be a finite number >= 0, got {inducing_jitter!r}")
         self.inducing_jitter = float(inducing_jitter)
         self._sparse: Posterior | None = None
+        self._sparse_settings: tuple | None = None
         self._inducing: torch.Tensor | None = None
         self._gp: _BatchedExactGP | None = None
         self._posterior: Posterior | None = None
@@ -487,7 +488,8 @@ class DependentGP(torch.nn.Module):
             inducing: optional ``[M]`` indices of training points to use as inducing inputs.
         """
         default = inducing is None
-        if default and self._sparse is not None:
+        settings = (self.num_inducing, self.inducing_seed, self.inducing_jitter)  # may be changed after init
+        if default and self._sparse is not None and self._sparse_settings == settings:
             return self._inducing, self._sparse
         n = self.train_inputs.shape[0]
         if inducing is None:
@@ -519,7 +521,7 @@ class DependentGP(torch.nn.Module):
             k_inv = lm_inv.mT @ mid @ lm_inv
             post = Posterior(chol=lm, beta=beta, k_inv=0.5 * (k_inv + k_inv.mT))
         if default:
-            self._inducing, self._sparse = inducing, post
+            self._inducing, self._sparse, self._sparse_settings = inducing, post, settings
         return inducing, post
 
     def predictive_terms(self, agent: int, sparse: bool | None = None) -> PredictiveTerms:

@@ -203,14 +203,15 @@ def _failure(step: int, mean: torch.Tensor, cov: torch.Tensor, what: str, err: E
         return RolloutError(f"non-finite state distribution after rollout step {step - 1}: GP output(s) {outs}")
     if step > 0:
         with torch.no_grad():
-            low = torch.linalg.eigvalsh(0.5 * (cov + cov.mT)).amin()
+            eig = torch.linalg.eigvalsh(0.5 * (cov + cov.mT))  # [B, S]
+            low, scale = eig.amin(), eig.abs().amax()
             negative = (torch.diagonal(cov, dim1=-2, dim2=-1) < 0).any(0).nonzero().flatten().tolist()
-        if low < 0:
+        if low < -1e-10 * scale:  # beyond the rounding of the covariance update
             return RolloutError(
-                f"{what} at rollout step {step}: the state covariance after step {step - 1} is indefinite "
-                f"(smallest eigenvalue {low.item():.3g}; negative variance of GP output(s) {negative}): the "
-                "dynamics GP's moment matching lost its digits (an ill-conditioned model; with FITC, a "
-                "larger model.inducing_jitter)"
+                f"{what} at rollout step {step}: {err}; the state covariance after step {step - 1} is "
+                f"indefinite (smallest eigenvalue {low.item():.3g}; negative variance of GP output(s) "
+                f"{negative}): the dynamics GP's moment matching lost its digits (an ill-conditioned "
+                "model; with FITC, a larger model.inducing_jitter)"
             )
     return RolloutError(f"{what} at rollout step {step}: {err}")
 
