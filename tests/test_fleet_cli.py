@@ -200,26 +200,19 @@ def test_compiled_rollouts_give_the_eager_rows(runs):
     pd.testing.assert_frame_equal(a[first][numeric], b[first][numeric], check_exact=False, rtol=1e-6, atol=1e-9)
 
 
-def test_run_of_the_other_rollout_kind_says_which_flag_continues_it(runs):
-    tmp, results = runs
-    before = (tmp / "dependent_gp" / "episodes.csv").read_bytes()
-    r = results["other_kind"]
+@pytest.mark.parametrize(
+    "first, second, setting",
+    [("dependent_gp", "other_kind", "optim.compile=false"), ("plain_fitc", "ridged", "model.inducing_jitter=0")],
+)
+def test_run_started_otherwise_says_which_setting_continues_it(runs, first, second, setting):
+    """A run directory started with the other kind of rollout steps, or with plain FITC (before the
+    ridge existed), is left as it is, and the one-line error names the override that continues it."""
+    r = runs[1][second]
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "pass optim.compile=false to continue it" in lines[0], r.stderr
-    assert (tmp / "dependent_gp" / "episodes.csv").read_bytes() == before
-
-
-def test_plain_fitc_run_says_which_setting_continues_it(runs):
-    """A run directory written before FITC's ridge existed (plain FITC) is not continued with the ridge."""
-    tmp, results = runs
-    _ok(runs, "plain_fitc")
-    before = (tmp / "plain_fitc" / "episodes.csv").read_bytes()
-    r = results["ridged"]
-    assert r.returncode == 2
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "pass model.inducing_jitter=0 to continue it" in lines[0], r.stderr
-    assert (tmp / "plain_fitc" / "episodes.csv").read_bytes() == before
+    assert len(lines) == 1 and f"pass {setting} to continue it" in lines[0], r.stderr
+    rows = _episodes(_ok(runs, first))  # the first run's rows, all episodes of both agents, untouched
+    assert sorted(rows["episode"].unique()) == [0, 1, 2] and len(rows) == 6
 
 
 def test_finished_run_is_skipped(runs):
