@@ -152,18 +152,18 @@ hydra:
   runtime:
     version: 1.3.8
     version_base: '1.3'
-    cwd: /work/fig3
+    cwd: /work/fig3r
     config_sources:
     - path: hydra.conf
       schema: pkg
       provider: hydra
-    - path: /work/fig3/conf
+    - path: /work/fig3r/conf
       schema: file
       provider: main
     - path: ''
       schema: structured
       provider: schema
-    output_dir: /work/fig3/results/runs/all_agents/seed=0,threads=1
+    output_dir: /work/fig3r/results/runs/all_agents/seed=0,threads=1
     choices:
       experiment: all_agents
       scenario: pilco_cartpole

@@ -33,6 +33,7 @@ model:
   sparse_threshold: 300
   num_inducing: 300
   inducing_seed: 0
+  inducing_jitter: 1.0e-06
 policy:
   _target_: fleet_rl.pilco.loop.make_policy
   num_basis: 10
@@ -47,6 +48,7 @@ optim:
   restarts: 3
   plateau: 0.01
   unit_steps: false
+  compile: false
 experiment:
   name: most_similar
   learners:
