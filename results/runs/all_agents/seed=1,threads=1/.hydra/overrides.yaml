@@ -1,0 +1,4 @@
+- seed=1
+- +experiment=all_agents
+- threads=1
+- cache_dir=results/cache

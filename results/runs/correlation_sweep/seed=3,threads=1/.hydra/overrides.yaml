@@ -1,0 +1,3 @@
+- seed=3
+- +experiment=correlation_sweep
+- threads=1
