@@ -9,6 +9,7 @@ in how many seeds ``b`` is lower, and a two-sided paired t-test.
 """
 
 import argparse
+import math
 import sys
 
 from fleet_rl.fleet.plots import compare_sweeps
@@ -29,7 +30,7 @@ def main() -> None:
         print(f"compare: error: {err}", file=sys.stderr)
         sys.exit(2)
     la, lb = args.labels
-    p = "n/a" if r["p"] != r["p"] else f"{r['p']:.3f}"
+    p = "n/a" if math.isnan(r["p"]) else f"{r['p']:.3f}"
     print(
         f"{args.experiment}, agent {args.agent}, total return over the learned episodes, {r['seeds']} seeds in common: "
         f"{la} {r['mean_a']:.1f} ± {r['sd_a']:.1f}, {lb} {r['mean_b']:.1f} ± {r['sd_b']:.1f} (mean ± sd); "

@@ -31,7 +31,7 @@ import fleet_rl  # noqa: F401  (registers the environments)
 from fleet_rl._malloc import keep_freed_memory
 from fleet_rl.envs.fleet import ENV_IDS
 from fleet_rl.fleet.agents import task_spec
-from fleet_rl.fleet.checkpoint import save_state  # atomic
+from fleet_rl.fleet.checkpoint import drop_added_defaults, save_state  # atomic
 from fleet_rl.fleet.results import atomic_write_text
 from fleet_rl.pilco.loop import pilco
 from fleet_rl.pilco.policy import FORMS
@@ -41,7 +41,7 @@ from fleet_rl.pilco.search import METHODS
 log = logging.getLogger(__name__)
 
 # flags added after checkpoints were committed: at these values they are left out of the settings
-# (the same rule as fleet_rl.fleet.checkpoint's _ADDED_DEFAULTS for the Hydra config hash)
+# (fleet_rl.fleet.checkpoint's rule for the Hydra config hash)
 _ADDED_DEFAULTS = {"trig_lengthscale": 1.0, "noisy_input": False, "method": "lbfgs", "compile": False}
 
 
@@ -118,9 +118,7 @@ def main(argv=None) -> None:
     path = args.out / f"learning_{args.env}.csv"
     done = pd.read_csv(path) if path.exists() else pd.DataFrame()
     settings = {k: v for k, v in vars(args).items() if k not in ("seeds", "threads", "out")}
-    for k, v in _ADDED_DEFAULTS.items():  # so that checkpoints written before these flags still resume
-        if settings[k] == v:
-            del settings[k]
+    drop_added_defaults(settings, _ADDED_DEFAULTS)  # so that checkpoints written before these flags still resume
     for seed in args.seeds:
         if len(done) and seed in set(done["seed"]):
             continue

@@ -192,6 +192,16 @@ def test_keys_added_at_their_old_behaviour_keep_the_config_hash():
     assert config_hash(OmegaConf.merge(old, {"model": {"inducing_jitter": 1e-6}})) != config_hash(old)
 
 
+def test_drop_added_defaults_takes_group_and_top_level_keys():
+    from fleet_rl.fleet.checkpoint import drop_added_defaults
+
+    added = {("optim", "compile"): False, "method": "lbfgs", ("model", "absent"): None}
+    c = {"optim": {"compile": False, "iterations": 3}, "method": "lbfgs", "model": {"jitter": 1e-6}}
+    assert drop_added_defaults(c, added) == {"optim": {"iterations": 3}, "model": {"jitter": 1e-6}}
+    c = {"optim": {"compile": True}, "method": "adam", "model": 1}  # other values stay; a non-dict group too
+    assert drop_added_defaults(dict(c), added) == c
+
+
 def test_compile_key_at_false_keeps_the_pretraining_cache_key():
     """The committed pre-training cache entries were written before ``optim.compile`` existed."""
     from omegaconf import OmegaConf

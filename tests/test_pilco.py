@@ -1,3 +1,5 @@
+import math
+
 import pytest
 import torch
 from conftest import reference_vectors
@@ -226,6 +228,39 @@ def test_restarts_only_on_plateau_and_keep_the_best():
         assert abs(expected_return(pol, gp, spec, 6).item() - best) < 1e-12
     with pytest.raises(ValueError, match="restarts"):
         optimise_with_restarts(pol, gp, spec, 6, fresh, restarts=-1, **kw)
+
+
+def test_a_start_that_cannot_be_rolled_out_hands_over_to_fresh_policies():
+    """A broken starting policy (NaN centres: the first rollout raises) is replaced, not fatal."""
+    spec = TaskSpec.pendulum()
+    gp = _toy_gp(spec)
+    kw = dict(iterations=3, progress=False)
+
+    def broken():
+        pol = RBFPolicy(3, 1, u_max=2.5, generator=torch.Generator().manual_seed(0))
+        with torch.no_grad():
+            pol.centres.fill_(float("nan"))
+        return pol
+
+    with pytest.raises(RolloutError, match="rollout step 0"):
+        optimise_with_restarts(broken(), gp, spec, 6, broken, restarts=0, **kw)
+    # one fresh policy takes over (plateau=-1: no further restarts); the result is its search's
+    gen = torch.Generator().manual_seed(5)
+    made = []
+
+    def fresh():
+        made.append(RBFPolicy(3, 1, u_max=2.5, generator=gen))
+        return made[-1]
+
+    pol = broken()
+    best = optimise_with_restarts(pol, gp, spec, 6, fresh, restarts=2, plateau=-1.0, **kw)
+    alone = optimise_policy(RBFPolicy(3, 1, u_max=2.5, generator=torch.Generator().manual_seed(5)), gp, spec, 6, **kw)
+    assert len(made) == 1 and best == alone and math.isfinite(best)
+    with torch.no_grad():
+        assert expected_return(pol, gp, spec, 6).item() == best
+    # every policy broken: one error that says how many were tried
+    with pytest.raises(RolloutError, match="none of the 3 policies tried could be rolled out"):
+        optimise_with_restarts(broken(), gp, spec, 6, broken, restarts=2, **kw)
 
 
 @pytest.mark.parametrize("form", ["tip", "state"])

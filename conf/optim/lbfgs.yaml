@@ -1,5 +1,5 @@
 # L-BFGS with strong-Wolfe line search (PILCO); iterations: the iteration cap
 method: lbfgs
 iterations: 75
-restarts: 3    # fresh policies tried when a search ends on the reward's plateau (expected return < plateau)
+restarts: 3    # fresh policies tried when a search ends on the reward's plateau (expected return < plateau) or its start cannot be rolled out
 plateau: 0.01

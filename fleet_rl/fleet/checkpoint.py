@@ -67,13 +67,18 @@ def config_hash(cfg: DictConfig) -> str:
     return stable_hash({"format": FORMAT, "config": drop_added_defaults(c, _ADDED_DEFAULTS)})
 
 
-def drop_added_defaults(c: dict, added: dict[tuple[str, str], object]) -> dict:
-    """``c`` (a config as a dict) without the keys ``(group, key)`` of ``added`` that hold the
-    value given there (in place; returned), so that a hash of it does not change when such a key
-    is introduced at the value that reproduces the earlier behaviour."""
-    for (group, key), value in added.items():
-        if isinstance(c.get(group), dict) and c[group].get(key) == value:
-            del c[group][key]
+def drop_added_defaults(c: dict, added: dict[tuple[str, ...] | str, object]) -> dict:
+    """``c`` (a config as a dict) without the keys of ``added`` that hold the value given there
+    (in place; returned), so that a hash of it does not change when such a key is introduced at
+    the value that reproduces the earlier behaviour. A key of ``added`` is a path into ``c``:
+    ``(group, key)``, or a top-level ``key``."""
+    for path, value in added.items():
+        *groups, key = (path,) if isinstance(path, str) else path
+        node = c
+        for group in groups:
+            node = node.get(group) if isinstance(node, dict) else None
+        if isinstance(node, dict) and key in node and node[key] == value:
+            del node[key]
     return c
 
 

@@ -139,7 +139,7 @@ class OptimConfig:
     method: Method = Method.lbfgs
     iterations: int = 75  # L-BFGS iterations; line searches for method=minimize; Adam steps
     lr: float = 0.01
-    restarts: int = 3  # fresh policies tried when a search ends on the reward's plateau
+    restarts: int = 3  # fresh policies tried when a search ends on the plateau or its start cannot be rolled out
     plateau: float = 0.01  # the expected return below which a search counts as stuck
     unit_steps: bool = False  # L-BFGS line searches start at the full step after the first
     # torch.compile the rollout steps: 2-3x faster per step, 30-90 s to compile, equal to eager to rounding;

@@ -6,6 +6,7 @@ References:
 
 from __future__ import annotations
 
+import logging
 import sys
 from collections.abc import Callable
 
@@ -19,6 +20,8 @@ from fleet_rl.pilco.minimize import EvaluationFailed, bfgs_minimize
 from fleet_rl.pilco.rollout import RolloutError, TaskSpec, rollout
 
 __all__ = ["expected_return", "optimise_policy", "optimise_with_restarts", "METHODS"]
+
+log = logging.getLogger(__name__)
 
 METHODS = ("lbfgs", "minimize", "adam")
 
@@ -204,6 +207,13 @@ def optimise_with_restarts(
     from ``new_policy()`` are optimised as well (stopping at the first that leaves the plateau); the
     best one is loaded into ``policy``.
 
+    A starting point that cannot be rolled out at all (a :class:`MomentMatchingError` at the search's
+    first evaluation: e.g. the previous episode's policy drives the state where the new GP's moments
+    are not a valid Gaussian) counts as one more stuck search: the fresh policies take over, and the
+    error is raised, with the number of policies tried, only when every one of them fails so.
+    With ``restarts=0`` it is raised at once. Searches that succeed draw nothing extra, so runs that
+    never meet such a start are unchanged.
+
     Args:
         new_policy: builds a freshly initialised policy (it draws from the caller's seeded generator).
         restarts: the most fresh policies tried (0: plain :func:`optimise_policy`).
@@ -216,13 +226,28 @@ def optimise_with_restarts(
     """
     if restarts < 0:
         raise ValueError(f"restarts must be >= 0, got {restarts}")
-    best = optimise_policy(policy, gp, spec, horizon, **search)
+    best, failure, tried = -float("inf"), None, 1
+    try:
+        best = optimise_policy(policy, gp, spec, horizon, **search)
+    except MomentMatchingError as err:
+        if restarts == 0:
+            raise
+        failure = err
+        log.warning("the search's starting policy cannot be rolled out (%s); trying fresh policies", err)
     for _ in range(restarts):
         if best >= plateau:
             break
         candidate = new_policy()
-        value = optimise_policy(candidate, gp, spec, horizon, **search)
+        tried += 1
+        try:
+            value = optimise_policy(candidate, gp, spec, horizon, **search)
+        except MomentMatchingError as err:
+            failure = err
+            log.warning("a fresh policy cannot be rolled out either (%s)", err)
+            continue
         if value > best:
             policy.load_state_dict(candidate.state_dict())
             best = value
+    if best == -float("inf"):
+        raise type(failure)(f"none of the {tried} policies tried could be rolled out; the last: {failure}") from failure
     return best
