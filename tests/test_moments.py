@@ -125,6 +125,27 @@ def test_pair_contraction_chunked_equals_whole(monkeypatch):
         torch.testing.assert_close(x, y, rtol=1e-12, atol=1e-12)
 
 
+def test_pair_contraction_without_gradient_gives_the_same_values():
+    """The forward pass forms other products when a gradient is wanted (a gemm per pair, and the
+    traces as sums of ``K^{-1} ∘ Q``) than without one (a gemv, and dot products)."""
+    g = torch.Generator().manual_seed(2)
+    b, p, n, d, e = 2, 6, 9, 3, 3
+    args = [
+        -torch.rand(b, p, n, generator=g, dtype=torch.float64),
+        -torch.rand(b, p, n, generator=g, dtype=torch.float64),
+        0.3 * torch.randn(b, p, n, d, generator=g, dtype=torch.float64),
+        0.3 * torch.randn(b, p, n, d, generator=g, dtype=torch.float64),
+        torch.randn(p, n, generator=g, dtype=torch.float64),
+        torch.randn(p, n, generator=g, dtype=torch.float64),
+    ]
+    k_inv = torch.randn(e, n, n, generator=g, dtype=torch.float64)
+    plain = _PairContraction.apply(*args, k_inv)
+    with_grad = _PairContraction.apply(*(x.clone().requires_grad_() for x in args), k_inv)
+    for x, y in zip(plain, with_grad, strict=True):
+        assert not x.requires_grad and y.requires_grad
+        torch.testing.assert_close(x, y.detach(), rtol=1e-12, atol=1e-12)
+
+
 def test_moment_match_gradcheck_in_mean_and_cov():
     m = _dependent_model()
     terms = m.predictive_terms(1)

@@ -16,8 +16,8 @@ with ``Q^{ab}`` as in the design. The same formulas serve the dynamics GP (``bet
 ``X``) and the RBF policy (a deterministic GP: no ``K^{-1}`` term and no prior-variance term).
 
 Only the ``E(E+1)/2`` distinct output pairs are formed, and the ``[n, n]`` matrices ``Q^{ab}``
-live only inside :class:`_PairContraction`, whose backward recomputes them: memory per rollout
-step is ``O(E^2 n D)``, not ``O(E^2 n^2)``.
+live only inside :class:`_PairContraction`'s forward pass, which also forms the thin products its
+backward pass needs: memory kept per rollout step is ``O(E^2 n D)``, not ``O(E^2 n^2)``.
 
 References:
     M. P. Deisenroth. Efficient reinforcement learning using Gaussian processes. KIT, 2010.
@@ -105,8 +105,8 @@ def _second_of_pairs(x: torch.Tensor, pb: torch.Tensor) -> torch.Tensor:
     return _cat([x] + [x[:, i + 1 :] for i in range(e - 1)], 1)
 
 
-# keep Q for the backward pass when it holds at most this many elements (else recompute it); larger
-# Q are formed in chunks of output pairs of about this many elements, which bounds the memory
+# Q of more than this many elements are formed in chunks of output pairs of about this many
+# elements, which bounds the memory (Q is never kept for the backward pass)
 STORE_Q_ELEMENTS = 2_000_000
 
 
@@ -128,15 +128,25 @@ def _pair_chunks(b: int, p: int, n: int) -> list[tuple[int, int]]:
 
 
 class _PairContraction(torch.autograd.Function):
-    """``beta_a^T Q beta_b`` and ``sum(K^{-1} ∘ Q)`` with ``Q = exp(u_j + v_k + 2 A_j·B_k)``.
+    r"""``beta_a^T Q beta_b`` and ``sum(K^{-1} ∘ Q)`` with ``Q = exp(u_j + v_k + 2 A_j·B_k)``.
 
     Shapes: ``u, v [B, P, n]``, ``A, Bm [B, P, n, D]``, ``wa, wb [P, n]``, ``k_inv [E, n, n]``
     (the first ``E`` pairs are the diagonal ones) or ``None``. Returns ``[B, P]`` and ``[B, E]``.
 
-    ``Q`` is formed a chunk of pairs at a time (:func:`_pair_chunks`) and kept for the backward
-    pass only when it fits in one chunk; otherwise the backward pass recomputes it. The backward
-    pass touches each ``Q`` in two matrix products (plus one elementwise pass for the ``E``
-    diagonal pairs, whose gradient ``G = Q ∘ (g wa wb^T + g_tr K^{-1})`` is formed explicitly).
+    ``Q`` is formed a chunk of pairs at a time (:func:`_pair_chunks`), which bounds the memory.
+    When a gradient is wanted, the forward pass also forms the four thin products that the whole
+    backward pass needs, while each ``Q`` (and ``H = K^{-1} ∘ Q`` of a diagonal pair) is at hand:
+    with ``G = Q ∘ (g wa wb^T + g_tr K^{-1})`` the gradient of the exponent,
+
+    .. math::
+        G [B, 1] = g\, w_a ∘ Q [w_b ∘ B, w_b] + g_{tr} H [B, 1], \qquad
+        G^T [A, 1] = g\, w_b ∘ Q^T [w_a ∘ A, w_a] + g_{tr} H^T [A, 1],
+
+    whose rows give ``dA, du`` and ``dB, dv``. So no ``[n, n]`` matrix is kept for, formed in, or
+    recomputed by the backward pass: per pair, ``Q`` is written once and read in two BLAS
+    products (``H`` likewise), where forming ``G`` in the backward pass read and wrote it again.
+    Without a gradient the forward pass forms only ``Q w_b`` (one ``gemv``) and the traces (one
+    ``dot`` each).
     """
 
     @staticmethod
@@ -153,71 +163,56 @@ class _PairContraction(torch.autograd.Function):
     def forward(ctx, u, v, a, bm, wa, wb, k_inv):
         b, p, n = u.shape
         e = 0 if k_inv is None else k_inv.shape[0]
-        chunks = _pair_chunks(b, p, n)
-        qwb, tr, keep = [], [], None
-        for s0, s1 in chunks:
+        grad = any(ctx.needs_input_grad[:6])
+        rows, cols, h_rows, h_cols, tr = [], [], [], [], []  # per chunk, in pair order
+        for s0, s1 in _pair_chunks(b, p, n):
+            sl = slice(s0, s1)
             whole = (s0, s1) == (0, p)
-            q = _PairContraction._q(
-                *((u, v, a, bm) if whole else (u[:, s0:s1], v[:, s0:s1], a[:, s0:s1], bm[:, s0:s1]))
-            )
-            qwb.append(_matvec(q, wb if whole else wb[s0:s1]))
-            if s0 < e:  # trace terms of the diagonal pairs: one dot product each, no [n, n] temporary
-                k = min(s1, e) - s0
-                tr.append(_dots(q[:, :k], k_inv[s0 : s0 + k]))
-            if whole:
-                keep = q
-        qwb = _cat(qwb, 1)
+            u_c, v_c, a_c, b_c = (u, v, a, bm) if whole else (u[:, sl], v[:, sl], a[:, sl], bm[:, sl])
+            wa_c, wb_c = (wa, wb) if whole else (wa[sl], wb[sl])
+            q = _PairContraction._q(u_c, v_c, a_c, b_c)
+            k = min(s1, e) - s0  # the chunk's diagonal pairs come first
+            if not grad:
+                rows.append(_matvec(q, wb_c).unsqueeze(-1))
+                if k > 0:  # one dot product each, no [n, n] temporary
+                    tr.append(_dots(q[:, :k], k_inv[s0 : s0 + k]))
+                continue
+            wb_col, wa_col = wb_c.unsqueeze(-1), wa_c.unsqueeze(-1)
+            rows.append(torch.matmul(q, torch.cat([wb_col * b_c, wb_col.expand(b, -1, -1, -1)], -1)))
+            # Q^T X as (X^T Q)^T: row-major reads of Q
+            cols.append(torch.matmul(torch.cat([wa_col * a_c, wa_col.expand(b, -1, -1, -1)], -1).mT, q).mT)
+            if k > 0:
+                hq = q[:, :k].mul_(k_inv[s0 : s0 + k])  # H = K^{-1} ∘ Q, in place: Q's diagonal pairs are done
+                ones = torch.ones_like(u_c[:, :k]).unsqueeze(-1)
+                hr = torch.matmul(hq, torch.cat([b_c[:, :k], ones], -1))  # [B, k, n, D + 1]
+                h_rows.append(hr)
+                h_cols.append(torch.matmul(torch.cat([a_c[:, :k], ones], -1).mT, hq).mT)
+                tr.append(hr[..., -1].sum(-1))  # sum(H) = 1^T (H 1)
+        rows = _cat(rows, 1)  # [B, P, n, D + 1] (without a gradient: [B, P, n, 1]); last column Q w_b
+        qwb = rows[..., -1]
         tr = _cat(tr, 1) if tr else u.new_zeros(b, 0)
         bqb = (wa * qwb).sum(-1)
-        ctx.save_for_backward(u, v, a, bm, wa, wb, k_inv, keep, qwb)
+        if grad:
+            cols = _cat(cols, 1)
+            h_rows = _cat(h_rows, 1) if h_rows else None
+            h_cols = _cat(h_cols, 1) if h_cols else None
+            ctx.save_for_backward(wa, wb, rows, cols, h_rows, h_cols)
         return bqb, tr
 
     @staticmethod
     def backward(ctx, g_bqb, g_tr):
-        u, v, a, bm, wa, wb, k_inv, keep, qwb = ctx.saved_tensors
-        b, p, n = u.shape
-        e = 0 if k_inv is None else k_inv.shape[0]
+        wa, wb, rows, cols, h_rows, h_cols = ctx.saved_tensors
         g1 = g_bqb.unsqueeze(-1)  # [B, P, 1]
-        ga, gb = g1 * wa, g1 * wb  # [B, P, n]
-        want_wb = ctx.needs_input_grad[5]
-        parts = {name: [] for name in ("u", "v", "a", "b", "qtwa")}  # blocks of pairs, in pair order
-        for s0, s1 in _pair_chunks(b, p, n):
-            q = keep if keep is not None else _PairContraction._q(u[:, s0:s1], v[:, s0:s1], a[:, s0:s1], bm[:, s0:s1])
-            m = min(max(e, s0), s1)  # pairs [s0, m) are diagonal, [m, s1) off-diagonal
-            if m > s0:  # G = Q ∘ (g wa wb^T + g_tr K^{-1}), then its row sums and products with B, A
-                dg = slice(s0, m)
-                qd = q if m - s0 == q.shape[1] else q[:, : m - s0]
-                big = torch.mul(k_inv[dg], g_tr[:, dg, None, None])  # one [B, k, n, n] buffer, updated in place
-                big.addcmul_(ga[:, dg, :, None], wb[dg, None, :]).mul_(qd)
-                ones = torch.ones_like(u[:, dg]).unsqueeze(-1)
-                ra = torch.matmul(big, torch.cat([bm[:, dg], ones], -1))  # [B, k, n, D + 1]
-                rb = torch.matmul(torch.cat([a[:, dg], ones], -1).mT, big).mT  # row-major reads of big
-                parts["a"].append(2.0 * ra[..., :-1])
-                parts["u"].append(ra[..., -1])
-                parts["b"].append(2.0 * rb[..., :-1])
-                parts["v"].append(rb[..., -1])
-                if want_wb:
-                    parts["qtwa"].append(torch.matmul(wa[dg].unsqueeze(-2), qd).squeeze(-2))
-            if s1 > m:  # G = g Q ∘ wa wb^T: matrix products with Q itself
-                whole = (m, s1) == (0, p)
-                od = slice(m, s1)
-                qo = q if m == s0 else q[:, m - s0 :]
-                wa_o, wb_o = (wa, wb) if whole else (wa[od], wb[od])
-                a_o, bm_o = (a, bm) if whole else (a[:, od], bm[:, od])
-                ga_o, gb_o, qwb_o = (ga, gb, qwb) if whole else (ga[:, od], gb[:, od], qwb[:, od])
-                ra = torch.matmul(qo, wb_o.unsqueeze(-1) * bm_o)  # [B, k, n, D]
-                wa_col = wa_o.unsqueeze(-1)
-                rb = torch.matmul(torch.cat([wa_col * a_o, wa_col.expand(b, -1, -1, -1)], -1).mT, qo).mT
-                parts["a"].append(2.0 * ga_o.unsqueeze(-1) * ra)
-                parts["u"].append(ga_o * qwb_o)
-                parts["b"].append(2.0 * gb_o.unsqueeze(-1) * rb[..., :-1])
-                parts["v"].append(gb_o * rb[..., -1])
-                if want_wb:
-                    parts["qtwa"].append(rb[..., -1])
-        d_u, d_v, d_a, d_b = (_cat(parts[k], 1) for k in ("u", "v", "a", "b"))
-        d_wa = (g1 * qwb).sum(0) if ctx.needs_input_grad[4] else None
-        d_wb = (g1 * _cat(parts["qtwa"], 1)).sum(0) if want_wb else None
-        return d_u, d_v, d_a, d_b, d_wa, d_wb, None
+        ga, gb = (g1 * wa).unsqueeze(-1), (g1 * wb).unsqueeze(-1)  # [B, P, n, 1]
+        r_a, r_b = ga * rows, gb * cols  # [B, P, n, D + 1]: G [B, 1] and G^T [A, 1], off the trace term
+        if h_rows is not None:
+            e = h_rows.shape[1]
+            gt = g_tr[:, :, None, None]
+            r_a = torch.cat([r_a[:, :e] + gt * h_rows, r_a[:, e:]], 1)
+            r_b = torch.cat([r_b[:, :e] + gt * h_cols, r_b[:, e:]], 1)
+        d_wa = (g1 * rows[..., -1]).sum(0) if ctx.needs_input_grad[4] else None
+        d_wb = (g1 * cols[..., -1]).sum(0) if ctx.needs_input_grad[5] else None
+        return r_a[..., -1], r_b[..., -1], 2.0 * r_a[..., :-1], 2.0 * r_b[..., :-1], d_wa, d_wb, None
 
 
 def _matvec(q: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
