@@ -96,12 +96,9 @@ def test_pair_contraction_gradcheck():
     assert torch.autograd.gradcheck(lambda *a: _PairContraction.apply(*a, None)[0], args)
 
 
-def test_pair_contraction_chunked_equals_whole(monkeypatch):
-    """Forming Q a pair at a time (large n) gives the same values and gradients as all at once."""
-    import fleet_rl.models.moments as mm
-
-    g = torch.Generator().manual_seed(1)
-    b, p, n, d, e = 2, 6, 7, 3, 3
+def _pair_contraction_inputs(seed: int, b: int, p: int, n: int, d: int, e: int):
+    """Float64 ``(u, v, A, B, wa, wb)`` and ``k_inv [e, n, n]`` for :class:`_PairContraction`."""
+    g = torch.Generator().manual_seed(seed)
     args = [
         -torch.rand(b, p, n, generator=g, dtype=torch.float64),
         -torch.rand(b, p, n, generator=g, dtype=torch.float64),
@@ -110,7 +107,15 @@ def test_pair_contraction_chunked_equals_whole(monkeypatch):
         torch.randn(p, n, generator=g, dtype=torch.float64),
         torch.randn(p, n, generator=g, dtype=torch.float64),
     ]
-    k_inv = torch.randn(e, n, n, generator=g, dtype=torch.float64)
+    return args, torch.randn(e, n, n, generator=g, dtype=torch.float64)
+
+
+def test_pair_contraction_chunked_equals_whole(monkeypatch):
+    """Forming Q a pair at a time (large n) gives the same values and gradients as all at once."""
+    import fleet_rl.models.moments as mm
+
+    b, p, n = 2, 6, 7
+    args, k_inv = _pair_contraction_inputs(1, b, p, n, d=3, e=3)
 
     def run():
         leaves = [x.clone().requires_grad_() for x in args]
@@ -128,17 +133,7 @@ def test_pair_contraction_chunked_equals_whole(monkeypatch):
 def test_pair_contraction_without_gradient_gives_the_same_values():
     """The forward pass forms other products when a gradient is wanted (a gemm per pair, and the
     traces as sums of ``K^{-1} ∘ Q``) than without one (a gemv, and dot products)."""
-    g = torch.Generator().manual_seed(2)
-    b, p, n, d, e = 2, 6, 9, 3, 3
-    args = [
-        -torch.rand(b, p, n, generator=g, dtype=torch.float64),
-        -torch.rand(b, p, n, generator=g, dtype=torch.float64),
-        0.3 * torch.randn(b, p, n, d, generator=g, dtype=torch.float64),
-        0.3 * torch.randn(b, p, n, d, generator=g, dtype=torch.float64),
-        torch.randn(p, n, generator=g, dtype=torch.float64),
-        torch.randn(p, n, generator=g, dtype=torch.float64),
-    ]
-    k_inv = torch.randn(e, n, n, generator=g, dtype=torch.float64)
+    args, k_inv = _pair_contraction_inputs(2, b=2, p=6, n=9, d=3, e=3)
     plain = _PairContraction.apply(*args, k_inv)
     with_grad = _PairContraction.apply(*(x.clone().requires_grad_() for x in args), k_inv)
     for x, y in zip(plain, with_grad, strict=True):
