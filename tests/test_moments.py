@@ -139,6 +139,8 @@ def test_pair_contraction_without_gradient_gives_the_same_values():
     for x, y in zip(plain, with_grad, strict=True):
         assert not x.requires_grad and y.requires_grad
         torch.testing.assert_close(x, y.detach(), rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="k_inv are not supported"):
+        _PairContraction.apply(*args, k_inv.clone().requires_grad_())
 
 
 def test_moment_match_gradcheck_in_mean_and_cov():

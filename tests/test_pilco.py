@@ -257,7 +257,7 @@ def test_a_start_that_cannot_be_rolled_out_hands_over_to_fresh_policies():
     alone = optimise_policy(RBFPolicy(3, 1, u_max=2.5, generator=torch.Generator().manual_seed(5)), gp, spec, 6, **kw)
     assert len(made) == 1 and best == alone and math.isfinite(best)
     with torch.no_grad():
-        assert expected_return(pol, gp, spec, 6).item() == best
+        assert abs(expected_return(pol, gp, spec, 6).item() - best) < 1e-12
     # every policy broken: one error that says how many were tried
     with pytest.raises(RolloutError, match="none of the 3 policies tried could be rolled out"):
         optimise_with_restarts(broken(), gp, spec, 6, broken, restarts=2, **kw)

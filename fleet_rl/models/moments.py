@@ -142,11 +142,15 @@ class _PairContraction(torch.autograd.Function):
         G [B, 1] = g\, w_a ∘ Q [w_b ∘ B, w_b] + g_{tr} H [B, 1], \qquad
         G^T [A, 1] = g\, w_b ∘ Q^T [w_a ∘ A, w_a] + g_{tr} H^T [A, 1],
 
-    whose rows give ``dA, du`` and ``dB, dv``. So no ``[n, n]`` matrix is kept for, formed in, or
-    recomputed by the backward pass: per pair, ``Q`` is written once and read in two BLAS
-    products (``H`` likewise), where forming ``G`` in the backward pass read and wrote it again.
-    Without a gradient the forward pass forms only ``Q w_b`` (one ``gemv``) and the traces (one
-    ``dot`` each).
+    whose columns give ``dA / 2, du`` and ``dB / 2, dv``. So no ``[n, n]`` matrix is kept for,
+    formed in, or recomputed by the backward pass: per pair, ``Q`` is written once and read in two
+    BLAS products; a diagonal pair's ``Q`` is then turned into ``H`` in place and read in two more.
+
+    "When a gradient is wanted" means: when one of ``u, v, A, Bm, wa, wb`` requires one (also under
+    :func:`torch.no_grad`, where that path's work is wasted). Otherwise the forward pass forms only
+    ``Q w_b`` (one ``gemv``) and the traces (one ``dot`` each; under :func:`torch.compile`, plain
+    products). The two paths agree to rounding, not bit for bit. Gradients with respect to
+    ``k_inv`` are not supported (the GP's terms are constants of a rollout).
     """
 
     @staticmethod
@@ -163,6 +167,8 @@ class _PairContraction(torch.autograd.Function):
     def forward(ctx, u, v, a, bm, wa, wb, k_inv):
         b, p, n = u.shape
         e = 0 if k_inv is None else k_inv.shape[0]
+        if len(ctx.needs_input_grad) > 6 and ctx.needs_input_grad[6]:
+            raise ValueError("_PairContraction: gradients with respect to k_inv are not supported; detach it")
         grad = any(ctx.needs_input_grad[:6])
         rows, cols, h_rows, h_cols, tr = [], [], [], [], []  # per chunk, in pair order
         for s0, s1 in _pair_chunks(b, p, n):
