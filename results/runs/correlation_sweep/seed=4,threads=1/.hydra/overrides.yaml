@@ -1,0 +1,3 @@
+- seed=4
+- +experiment=correlation_sweep
+- threads=1

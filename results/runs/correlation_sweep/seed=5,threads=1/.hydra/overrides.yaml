@@ -1,0 +1,3 @@
+- seed=5
+- +experiment=correlation_sweep
+- threads=1
