@@ -124,7 +124,7 @@ def test_pair_contraction_chunked_equals_whole(monkeypatch):
         return [bqb, tr] + [x.grad for x in leaves]
 
     whole = run()
-    monkeypatch.setattr(mm, "STORE_Q_ELEMENTS", 2 * b * n * n)  # chunks of two pairs, one mixed
+    monkeypatch.setattr(mm, "Q_CHUNK_ELEMENTS", 2 * b * n * n)  # chunks of two pairs, one mixed
     assert len(mm._pair_chunks(b, p, n)) == 3
     for x, y in zip(whole, run(), strict=True):
         torch.testing.assert_close(x, y, rtol=1e-12, atol=1e-12)

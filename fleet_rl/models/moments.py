@@ -107,23 +107,23 @@ def _second_of_pairs(x: torch.Tensor, pb: torch.Tensor) -> torch.Tensor:
 
 # Q of more than this many elements are formed in chunks of output pairs of about this many
 # elements, which bounds the memory (Q is never kept for the backward pass)
-STORE_Q_ELEMENTS = 2_000_000
+Q_CHUNK_ELEMENTS = 2_000_000
 
 
 def _pair_chunks(b: int, p: int, n: int) -> list[tuple[int, int]]:
-    """Ranges of pairs ``[start, stop)`` whose ``Q`` hold at most ``STORE_Q_ELEMENTS`` (at least one pair).
+    """Ranges of pairs ``[start, stop)`` whose ``Q`` hold at most ``Q_CHUNK_ELEMENTS`` (at least one pair).
 
     Under :func:`torch.compile` the chunks are all pairs if they fit, else halves, quarters, ...
     down to one pair: the chunk size depends on ``n`` only through comparisons with
-    ``STORE_Q_ELEMENTS``, so that a compiled rollout keeps one graph over a range of ``n``
+    ``Q_CHUNK_ELEMENTS``, so that a compiled rollout keeps one graph over a range of ``n``
     instead of one per ``n`` (at most one more each time ``n`` crosses a halving threshold).
     """
     if torch.compiler.is_compiling():
         step = p
-        while step > 1 and b * step * n * n > STORE_Q_ELEMENTS:
+        while step > 1 and b * step * n * n > Q_CHUNK_ELEMENTS:
             step = (step + 1) // 2
     else:
-        step = max(1, STORE_Q_ELEMENTS // max(1, b * n * n))
+        step = max(1, Q_CHUNK_ELEMENTS // max(1, b * n * n))
     return [(s, min(p, s + step)) for s in range(0, p, step)]
 
 
