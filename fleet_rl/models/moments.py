@@ -183,16 +183,16 @@ class _PairContraction(torch.autograd.Function):
                 if k > 0:  # one dot product each, no [n, n] temporary
                     tr.append(_dots(q[:, :k], k_inv[s0 : s0 + k]))
                 continue
-            wb_col, wa_col = wb_c.unsqueeze(-1), wa_c.unsqueeze(-1)
-            rows.append(torch.matmul(q, torch.cat([wb_col * b_c, wb_col.expand(b, -1, -1, -1)], -1)))
+            ones = torch.ones_like(u_c).unsqueeze(-1)
+            b1, a1 = torch.cat([b_c, ones], -1), torch.cat([a_c, ones], -1)  # [B, c, n, D + 1]: [B, 1], [A, 1]
+            rows.append(torch.matmul(q, wb_c.unsqueeze(-1) * b1))  # Q [w_b ∘ B, w_b]
             # Q^T X as (X^T Q)^T: row-major reads of Q
-            cols.append(torch.matmul(torch.cat([wa_col * a_c, wa_col.expand(b, -1, -1, -1)], -1).mT, q).mT)
+            cols.append(torch.matmul((wa_c.unsqueeze(-1) * a1).mT, q).mT)  # Q^T [w_a ∘ A, w_a]
             if k > 0:
                 hq = q[:, :k].mul_(k_inv[s0 : s0 + k])  # H = K^{-1} ∘ Q, in place: Q's diagonal pairs are done
-                ones = torch.ones_like(u_c[:, :k]).unsqueeze(-1)
-                hr = torch.matmul(hq, torch.cat([b_c[:, :k], ones], -1))  # [B, k, n, D + 1]
+                hr = torch.matmul(hq, b1[:, :k])  # [B, k, n, D + 1]
                 h_rows.append(hr)
-                h_cols.append(torch.matmul(torch.cat([a_c[:, :k], ones], -1).mT, hq).mT)
+                h_cols.append(torch.matmul(a1[:, :k].mT, hq).mT)
                 tr.append(hr[..., -1].sum(-1))  # sum(H) = 1^T (H 1)
         rows = _cat(rows, 1)  # [B, P, n, D + 1] (without a gradient: [B, P, n, 1]); last column Q w_b
         qwb = rows[..., -1]
