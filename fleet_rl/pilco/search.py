@@ -226,25 +226,27 @@ def optimise_with_restarts(
     """
     if restarts < 0:
         raise ValueError(f"restarts must be >= 0, got {restarts}")
-    best, failure, tried = -float("inf"), None, 1
-    try:
-        best = optimise_policy(policy, gp, spec, horizon, **search)
-    except MomentMatchingError as err:
-        if restarts == 0:
-            raise
-        failure = err
-        log.warning("the search's starting policy cannot be rolled out (%s); trying fresh policies", err)
+    failure, tried = None, 0
+
+    def search_from(candidate, what: str) -> float:
+        """The candidate's best value, or ``-inf`` where its start cannot be rolled out."""
+        nonlocal failure, tried
+        tried += 1
+        try:
+            return optimise_policy(candidate, gp, spec, horizon, **search)
+        except MomentMatchingError as err:
+            if restarts == 0:
+                raise
+            failure = err
+            log.warning("%s cannot be rolled out (%s)", what, err)
+            return -float("inf")
+
+    best = search_from(policy, "the search's starting policy")
     for _ in range(restarts):
         if best >= plateau:
             break
         candidate = new_policy()
-        tried += 1
-        try:
-            value = optimise_policy(candidate, gp, spec, horizon, **search)
-        except MomentMatchingError as err:
-            failure = err
-            log.warning("a fresh policy cannot be rolled out either (%s)", err)
-            continue
+        value = search_from(candidate, "a fresh policy")
         if value > best:
             policy.load_state_dict(candidate.state_dict())
             best = value
