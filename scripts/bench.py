@@ -401,6 +401,7 @@ def bench_search(args) -> None:
     from scipy.stats import fisher_exact
 
     overrides = [f"+experiment={args.experiment}", f"seed={args.seed}", f"threads={args.threads}", "progress=false"]
+    overrides += args.overrides
     starts = list(range(args.starts))
     chunks = [starts[i :: args.jobs] for i in range(args.jobs) if starts[i :: args.jobs]]
     print(
@@ -462,6 +463,7 @@ def bench_precision(args) -> None:
     keep_freed_memory()
     torch.set_num_threads(1)
     overrides = [f"+experiment={args.experiment}", f"seed={args.seed}", "threads=1", "progress=false"]
+    overrides += args.overrides
     policy, terms, spec, horizon = _search_problem(overrides, args.episode)
     n = terms.inputs.shape[0]
     print(
@@ -540,6 +542,12 @@ def bench_precision(args) -> None:
             )
 
 
+_OVERRIDES_HELP = (
+    "Hydra overrides for the experiment that poses the problem, e.g. model.inducing_jitter=0 for the "
+    "plain FITC that Figures 1 and 2 ran"
+)
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="cmd", required=True)
@@ -591,6 +599,7 @@ def main(argv=None) -> None:
     p.add_argument("--threshold", type=float, default=1.0, help="expected return that counts as off the plateau")
     p.add_argument("--jobs", type=int, default=2, help="processes (starts are split between them)")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help=_OVERRIDES_HELP)
     p.set_defaults(func=bench_search)
     p = sub.add_parser("precision", help="rounding error of one search problem's expected return")
     p.add_argument("--experiment", default="dependent_gp")
@@ -598,6 +607,7 @@ def main(argv=None) -> None:
     p.add_argument("--episode", type=int, default=4, help="learned episode whose search problem is examined")
     p.add_argument("--perms", type=int, default=8)
     p.add_argument("--compile", action="store_true", help="also compare the compiled step")
+    p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help=_OVERRIDES_HELP)
     p.set_defaults(func=bench_precision)
     args = parser.parse_args(argv)
     args.func(args)

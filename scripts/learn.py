@@ -90,8 +90,8 @@ def main(argv=None) -> None:
         "--compile",
         action="store_true",
         help=(
-            "torch.compile the rollout steps (2-3x faster per step, equal to eager to rounding, 30-90 s to "
-            "compile; opt-in: pendulum fleet runs with it learned worse, see the README)"
+            "torch.compile the rollout steps (1.4-2.5x faster per step, equal to eager to rounding, 30-90 s to "
+            "compile; opt-in: whether its runs learn as well as eager ones is not settled, see the README)"
         ),
     )
     parser.add_argument(

@@ -142,8 +142,8 @@ class OptimConfig:
     restarts: int = 3  # fresh policies tried when a search ends on the plateau or its start cannot be rolled out
     plateau: float = 0.01  # the expected return below which a search counts as stuck
     unit_steps: bool = False  # L-BFGS line searches start at the full step after the first
-    # torch.compile the rollout steps: 2-3x faster per step, 30-90 s to compile, equal to eager to rounding;
-    # opt-in: pendulum runs with it learned worse, for a reason not found (README, "Experiments and sweeps")
+    # torch.compile the rollout steps: 1.4-2.5x faster per step, 30-90 s to compile, equal to eager to rounding;
+    # opt-in: whether its runs learn as well as eager ones is not settled (README, "Experiments and sweeps")
     compile: bool = False
 
 
