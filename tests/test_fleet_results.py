@@ -13,7 +13,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from fleet_rl.fleet.cli import CONFIG_DIR, one_line
-from fleet_rl.fleet.collect import collect
+from fleet_rl.fleet.collect import collect, compute_time
 from fleet_rl.fleet.config import EXPERIMENTS
 from fleet_rl.fleet.results import CORRELATION_COLUMNS, EPISODE_COLUMNS, SWEEP_COLUMNS, write_csv, write_json
 from fleet_rl.fleet.sharing import most_similar
@@ -149,6 +149,56 @@ def test_collect_finished_only_leaves_out_running_runs(tmp_path):
     assert ((every["experiment"] == "naive") & (every["seed"] == 1)).any()
     assert not ((done["experiment"] == "naive") & (done["seed"] == 1)).any()
     assert len(every) - len(done) == 4 * 2  # that run's 4 episodes of 2 agents
+
+
+def test_compute_time_counts_each_plan_once(tmp_path):
+    def run(name, seconds, mass=None):
+        rows = []
+        for k in range(3):  # the random episode and two learned ones
+            for a, (fit, policy) in enumerate(seconds):
+                rows.append({"experiment": name, "env": "pendulum", "seed": 0, "agent": a, "episode": k})
+                rows[-1] |= {"return": 1.0, "fit_seconds": 0.0 if k == 0 else fit}
+                rows[-1] |= {"policy_seconds": 0.0 if k == 0 else policy}
+                if mass is not None:
+                    rows[-1]["mass_b"] = mass
+        return rows
+
+    root = tmp_path / "runs"
+    # a shared policy: both rows carry the one plan's timings; per-agent policies: one fit, two searches
+    write_csv(root / "naive" / "episodes.csv", run("naive", [(10, 20), (10, 20)]), EPISODE_COLUMNS)
+    write_json(root / "naive" / "status.json", {"finished": True})
+    write_csv(root / "dependent_gp" / "episodes.csv", run("dependent_gp", [(10, 20), (10, 30)]), EPISODE_COLUMNS)
+    sweep = run("correlation_sweep", [(1, 2), (1, 3)], 0.5) + run("correlation_sweep", [(1, 4), (1, 5)], 2.0)
+    write_csv(root / "correlation_sweep" / "episodes.csv", sweep, EPISODE_COLUMNS + SWEEP_COLUMNS)
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    for name, policy in (("a.pt", 100.0), ("b.partial", 50.0)):
+        rows = [
+            {"experiment": "pretrain", "episode": k, "fit_seconds": 1.0 * k, "policy_seconds": policy * k}
+            for k in range(2)
+        ]
+        torch.save({"rows": rows}, cache / name)
+    torch.save({"rows": rows}, cache / "a.partial")  # superseded by a.pt: not counted again
+
+    t = compute_time([root], [cache]).set_index("experiment")
+    hours = (t["hours"] * 3600).round(6).to_dict()
+    assert hours == {
+        "naive": 60.0,
+        "dependent_gp": 120.0,
+        "correlation_sweep": 2 * (1 + 2 + 3) + 2 * (1 + 4 + 5),
+        "pretrain": 152.0,
+    }
+    assert t.loc["naive", "finished"] == 1 and t.loc["dependent_gp", "finished"] == 0
+    assert t.loc["correlation_sweep", "episodes"] == 4 and t.loc["pretrain", "runs"] == 2
+    assert t.loc["pretrain", "finished"] == 1
+
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "compute_time.py"), str(root), "--cache", str(cache)],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "total: 0.10 h over 10 learned episodes" in r.stdout
 
 
 def test_config_couplings_are_the_models():

@@ -5,6 +5,9 @@ columns of the runs (:data:`~fleet_rl.fleet.results.EPISODE_COLUMNS`); the pendu
 Figure 1's experiments (``correlation_sweep``'s episodes stay in its run directories; its
 correlations go to ``correlations.csv``). The same (experiment, seed, agent, episode) found in two
 runs is an error: collect one sweep (or disjoint sweeps) at a time.
+
+:func:`compute_time` adds up the hours the runs (and the fleet agents' cached pre-training) spent
+fitting models and searching policies, from the timings their rows carry.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from fleet_rl.fleet.results import (
     read_episodes,
 )
 
-__all__ = ["find_runs", "collect"]
+__all__ = ["find_runs", "collect", "compute_time"]
 
 log = logging.getLogger(__name__)
 
@@ -104,3 +107,63 @@ def collect(roots, out_dir: str | Path = "results", finished_only: bool = False)
     for name, path in written.items():
         log.debug("%s: %s", name, path)
     return written
+
+
+def _plan_seconds(rows: pd.DataFrame) -> tuple[float, float]:
+    """``(fit, policy)`` seconds of one episode's rows: each plan counted once.
+
+    The rows of a shared policy carry the same plan's timings; per-agent policies have their own
+    searches (summed) but one fitted model (the largest fit time).
+    """
+    return float(rows["fit_seconds"].max()), float(rows["policy_seconds"].drop_duplicates().sum())
+
+
+def compute_time(roots, cache_dirs=()) -> pd.DataFrame:
+    """Hours of model fitting and policy search, per experiment, of the runs below ``roots``.
+
+    Read from the rows' ``fit_seconds`` and ``policy_seconds`` (wall-clock seconds of the process,
+    so under whatever else ran beside it); the real episodes' simulation is left out. The fleet
+    agents' pre-training is read from the rows of the cache files (``*.pt``, and ``*.partial`` for
+    one still under way, unless its ``*.pt`` exists) in ``cache_dirs``, as experiment ``pretrain``.
+
+    Returns:
+        One row per experiment: ``runs`` (run directories or pre-trained agents), ``finished``,
+        ``episodes`` (learned episodes), ``fit_hours``, ``policy_hours``, ``hours``.
+    """
+    import torch
+
+    frames = []
+    for run in find_runs(roots):
+        df = read_episodes(run / EPISODES_CSV)
+        status = run / STATUS_JSON
+        finished = status.exists() and json.loads(status.read_text()).get("finished", False)
+        frames.append(df.assign(_run=str(run), _finished=finished))
+    cached = [p for d in map(Path, cache_dirs) for p in [*d.glob("*.pt"), *d.glob("*.partial")]]
+    for path in sorted(p for p in cached if p.suffix == ".pt" or not p.with_suffix(".pt").exists()):
+        rows = torch.load(path, weights_only=False)["rows"]
+        frames.append(pd.DataFrame(rows).assign(_run=str(path), _finished=path.suffix == ".pt"))
+    if not frames:
+        raise ValueError(f"no {EPISODES_CSV} below {', '.join(map(str, roots))} and no cached pre-training")
+    df = pd.concat(frames, ignore_index=True)
+    df = df[df["episode"] > 0]
+    if "mass_b" not in df:
+        df["mass_b"] = float("nan")
+    out = []
+    for exp, part in df.groupby("experiment", sort=False):
+        fit = policy = 0.0
+        for _, rows in part.groupby(["_run", "mass_b", "episode"], dropna=False):
+            f, p = _plan_seconds(rows)
+            fit, policy = fit + f, policy + p
+        runs = part.drop_duplicates("_run")
+        out.append(
+            {
+                "experiment": exp,
+                "runs": len(runs),
+                "finished": int(runs["_finished"].sum()),
+                "episodes": len(part.drop_duplicates(["_run", "mass_b", "episode"])),
+                "fit_hours": fit / 3600,
+                "policy_hours": policy / 3600,
+                "hours": (fit + policy) / 3600,
+            }
+        )
+    return pd.DataFrame(out)

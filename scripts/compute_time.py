@@ -1,0 +1,30 @@
+"""Hours the runs spent fitting models and searching policies, per experiment.
+
+python scripts/compute_time.py [ROOT ...] [--cache DIR ...]      (ROOT default: outputs)
+
+Adds up the ``fit_seconds`` and ``policy_seconds`` of the runs' rows (each plan once) and, with
+``--cache``, of the fleet agents' cached pre-training (experiment ``pretrain``).
+"""
+
+import argparse
+import sys
+
+from fleet_rl.fleet.collect import compute_time
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("roots", nargs="*", default=["outputs"], help="directories holding run directories")
+    parser.add_argument("--cache", nargs="*", default=[], help="pre-training cache directories")
+    args = parser.parse_args()
+    try:
+        table = compute_time(args.roots, args.cache)
+    except ValueError as err:
+        print(f"compute_time: error: {err}", file=sys.stderr)
+        sys.exit(2)
+    print(table.to_string(index=False, float_format=lambda v: f"{v:.2f}"))
+    print(f"total: {table['hours'].sum():.2f} h over {int(table['episodes'].sum())} learned episodes")
+
+
+if __name__ == "__main__":
+    main()
