@@ -511,8 +511,8 @@ def bench_precision(args) -> None:
     original = mm._PairContraction.apply
 
     def capture(*a):
-        if a[-1] is not None:  # the dynamics GP's contraction (the policy's has no K^-1)
-            captured.append(a)
+        if a[6] is not None:  # the dynamics GP's contraction (the policy's has no K^-1)
+            captured.append(a[:7])
         return original(*a)
 
     mm._PairContraction.apply = capture

@@ -139,6 +139,10 @@ def test_pair_contraction_without_gradient_gives_the_same_values():
     for x, y in zip(plain, with_grad, strict=True):
         assert not x.requires_grad and y.requires_grad
         torch.testing.assert_close(x, y.detach(), rtol=1e-12, atol=1e-12)
+    # under no_grad, inputs that require a gradient take the path without one (the same bits)
+    with torch.no_grad():
+        off = _PairContraction.apply(*(x.clone().requires_grad_() for x in args), k_inv, torch.is_grad_enabled())
+    assert all(torch.equal(x, y) for x, y in zip(plain, off, strict=True))
     with pytest.raises(ValueError, match="k_inv are not supported"):
         _PairContraction.apply(*args, k_inv.clone().requires_grad_())
 

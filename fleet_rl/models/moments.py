@@ -146,8 +146,9 @@ class _PairContraction(torch.autograd.Function):
     formed in, or recomputed by the backward pass: per pair, ``Q`` is written once and read in two
     BLAS products; a diagonal pair's ``Q`` is then turned into ``H`` in place and read in two more.
 
-    "When a gradient is wanted" means: when one of ``u, v, A, Bm, wa, wb`` requires one (also under
-    :func:`torch.no_grad`, where that path's work is wasted). Otherwise the forward pass forms only
+    "When a gradient is wanted" means: when one of ``u, v, A, Bm, wa, wb`` requires one and
+    ``grad_enabled`` (the caller's :func:`torch.is_grad_enabled`; inside ``forward`` grad mode is
+    always off) is true. Otherwise the forward pass forms only
     ``Q w_b`` (one ``gemv``) and the traces (one ``dot`` each; under :func:`torch.compile`, plain
     products). The two paths agree to rounding, not bit for bit. Gradients with respect to
     ``k_inv`` are not supported (the GP's terms are constants of a rollout).
@@ -164,12 +165,12 @@ class _PairContraction(torch.autograd.Function):
         return torch.matmul(left, right_t).exp_()
 
     @staticmethod
-    def forward(ctx, u, v, a, bm, wa, wb, k_inv):
+    def forward(ctx, u, v, a, bm, wa, wb, k_inv, grad_enabled=True):
         b, p, n = u.shape
         e = 0 if k_inv is None else k_inv.shape[0]
         if len(ctx.needs_input_grad) > 6 and ctx.needs_input_grad[6]:
             raise ValueError("_PairContraction: gradients with respect to k_inv are not supported; detach it")
-        grad = any(ctx.needs_input_grad[:6])
+        grad = grad_enabled and any(ctx.needs_input_grad[:6])
         rows, cols, h_rows, h_cols, tr = [], [], [], [], []  # per chunk, in pair order
         for s0, s1 in _pair_chunks(b, p, n):
             sl = slice(s0, s1)
@@ -218,7 +219,7 @@ class _PairContraction(torch.autograd.Function):
             r_b = torch.cat([r_b[:, :e] + gt * h_cols, r_b[:, e:]], 1)
         d_wa = (g1 * rows[..., -1]).sum(0) if ctx.needs_input_grad[4] else None
         d_wb = (g1 * cols[..., -1]).sum(0) if ctx.needs_input_grad[5] else None
-        return r_a[..., -1], r_b[..., -1], 2.0 * r_a[..., :-1], 2.0 * r_b[..., :-1], d_wa, d_wb, None
+        return r_a[..., -1], r_b[..., -1], 2.0 * r_a[..., :-1], 2.0 * r_b[..., :-1], d_wa, d_wb, None, None
 
 
 def _matvec(q: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -382,7 +383,7 @@ def moment_match_ex(terms, mean: torch.Tensor, cov: torch.Tensor, observation_no
     ii_t = torch.matmul(ii, tmat)
     u = _first_of_pairs(k_e, pa) + (ii_t * ii).sum(-1)
     vv = _second_of_pairs(k_e, pb) + (torch.matmul(ij, tmat) * ij).sum(-1)
-    bqb, tr = _PairContraction.apply(u, vv, ii_t, ij, prep.beta_a, prep.beta_b, t_.k_inv)
+    bqb, tr = _PairContraction.apply(u, vv, ii_t, ij, prep.beta_a, prep.beta_b, t_.k_inv, torch.is_grad_enabled())
     scale = prep.sf2_pair * torch.exp(-0.5 * logdet[:, e:])  # [B, P]
     pair_cov = scale * bqb - _first_of_pairs(mu, pa) * _second_of_pairs(mu, pb)
     if prep.prior is not None:
