@@ -13,9 +13,11 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
+from fleet_rl.fleet.checkpoint import load_samples
 from fleet_rl.fleet.results import CORRELATION_COLUMNS, EPISODE_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -213,6 +215,29 @@ def test_run_started_otherwise_says_which_setting_continues_it(runs, first, seco
     assert len(lines) == 1 and f"pass {setting} to continue it" in lines[0], r.stderr
     rows = _episodes(_ok(runs, first))  # the first run's rows, all episodes of both agents, untouched
     assert sorted(rows["episode"].unique()) == [0, 1, 2] and len(rows) == 6
+
+
+def test_finished_trials_keep_their_samples(runs):
+    """The checkpoint keeps every finished trial's real episodes; their returns are the CSV's."""
+    out = _ok(runs, "dependent_gp")
+    (trial,) = load_samples(out)
+    assert trial["mass_b"] is None and sorted(trial["episodes"]) == [0, 1]
+    rows = _episodes(out)
+    for agent, episodes in trial["episodes"].items():
+        assert len(episodes) == 3  # the random episode and 2 learned ones
+        assert all(e.states.shape == (6, 2) and e.actions.shape == (5, 1) for e in episodes)
+        returns = rows[rows["agent"] == agent].sort_values("episode")["return"].to_numpy()
+        assert np.array_equal(returns, [e.ret for e in episodes])
+    swept = load_samples(_ok(runs, "sweep"))
+    assert [t["mass_b"] for t in swept] == [1.0, 2.0]
+    _ok(runs, "sweep_resumed")
+    resumed = load_samples(runs[0] / "sweep_killed")  # killed after its first episode, then resumed
+    for a, b in zip(swept, resumed, strict=True):
+        for agent in (0, 1):
+            for x, y in zip(a["episodes"][agent], b["episodes"][agent], strict=True):
+                assert np.array_equal(x.states, y.states) and np.array_equal(x.rewards, y.rewards)
+    with pytest.raises(ValueError, match="no checkpoint.pt"):
+        load_samples(out / "no_such_run")
 
 
 def test_finished_run_is_skipped(runs):

@@ -3,8 +3,9 @@
 A checkpoint is one ``torch.save`` file (written atomically) holding the rows written so far, the
 current trial's data, policies' ``state_dict``\\ s, the RNG states (numpy ``Generator`` bit-generator
 state, the torch ``Generator`` and torch's global state) and, for the record, the last models'
-hyperparameters. It is keyed by a hash of the result-relevant config: a run directory holding a
-different configuration's checkpoint is an error, not a silent mix.
+hyperparameters and every finished trial's real episodes (:func:`load_samples`). It is keyed by
+a hash of the result-relevant config: a run directory holding a different configuration's
+checkpoint is an error, not a silent mix.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ __all__ = [
     "load_state",
     "episodes_to_state",
     "episodes_from_state",
+    "load_samples",
     "rng_state",
     "set_rng_state",
 ]
@@ -112,6 +114,29 @@ def episodes_to_state(episodes: list[Episode]) -> list[dict]:
 
 def episodes_from_state(items: list[dict]) -> list[Episode]:
     return [Episode(**{k: v.numpy().copy() for k, v in d.items()}) for d in items]
+
+
+def load_samples(run_dir: str | Path) -> list[dict]:
+    """The real episodes of a run directory's finished trials, in trial order.
+
+    Returns:
+        One dict per finished trial: ``mass_b`` (the swept pole mass of a ``correlation_sweep``
+        trial, else ``None``) and ``episodes``, the learners' episodes by agent, episode 0 the
+        random one: ``{agent: [Episode(states [H + 1, S], actions [H, U], rewards [H]), ...]}``.
+        Runs whose trials finished before the checkpoints kept them (the committed Figure 1-3
+        sweeps) give ``[]``.
+
+    Raises:
+        ValueError: ``run_dir`` holds no checkpoint.
+    """
+    path = Path(run_dir) / CHECKPOINT
+    if not path.exists():
+        raise ValueError(f"no {CHECKPOINT} in {run_dir}")
+    state = torch.load(path, weights_only=True)
+    return [
+        {"mass_b": t["mass_b"], "episodes": {int(a): episodes_from_state(e) for a, e in t["episodes"].items()}}
+        for t in state.get("samples", [])
+    ]
 
 
 def rng_state(rng: np.random.Generator, gen: torch.Generator) -> dict:

@@ -156,6 +156,7 @@ def _new_state(h: str) -> dict:
         "rows": [],
         "correlation_rows": [],
         "matrices": [],
+        "samples": [],
     }
 
 
@@ -265,7 +266,9 @@ def run_experiment(cfg: DictConfig, out_dir: str | Path) -> Path:
                         }
                     )
                 state["trial_state"] = trial.snapshot()
-                if trial.next_episode > cfg.episodes:
+                if trial.next_episode > cfg.episodes:  # keep the finished trial's samples (load_samples)
+                    done_trial = {"mass_b": plan.sweep_values[t], "episodes": state["trial_state"]["data"]}
+                    state.setdefault("samples", []).append(done_trial)
                     state["trial"], state["trial_state"] = t + 1, None
                     state["finished"] = t + 1 == len(plan.fleets)
                 save_state(ckpt, state)
