@@ -128,7 +128,8 @@ def compute_time(roots, cache_dirs=()) -> pd.DataFrame:
 
     Returns:
         One row per experiment: ``runs`` (run directories or pre-trained agents), ``finished``,
-        ``episodes`` (learned episodes), ``fit_hours``, ``policy_hours``, ``hours``.
+        ``episodes`` (learned episodes), ``fit_hours``, ``policy_hours``, ``hours`` and
+        ``minutes_per_episode``.
     """
     import torch
 
@@ -151,19 +152,22 @@ def compute_time(roots, cache_dirs=()) -> pd.DataFrame:
     out = []
     for exp, part in df.groupby("experiment", sort=False):
         fit = policy = 0.0
-        for _, rows in part.groupby(["_run", "mass_b", "episode"], dropna=False):
+        episodes = part.groupby(["_run", "mass_b", "episode"], dropna=False)
+        for _, rows in episodes:
             f, p = _plan_seconds(rows)
             fit, policy = fit + f, policy + p
         runs = part.drop_duplicates("_run")
+        hours = (fit + policy) / 3600
         out.append(
             {
                 "experiment": exp,
                 "runs": len(runs),
                 "finished": int(runs["_finished"].sum()),
-                "episodes": len(part.drop_duplicates(["_run", "mass_b", "episode"])),
+                "episodes": episodes.ngroups,
                 "fit_hours": fit / 3600,
                 "policy_hours": policy / 3600,
-                "hours": (fit + policy) / 3600,
+                "hours": hours,
+                "minutes_per_episode": 60 * hours / episodes.ngroups,
             }
         )
     return pd.DataFrame(out)
