@@ -17,6 +17,7 @@ import logging
 from pathlib import Path
 
 import pandas as pd
+import torch
 
 from fleet_rl.fleet.results import (
     CORRELATION_COLUMNS,
@@ -131,8 +132,6 @@ def compute_time(roots, cache_dirs=()) -> pd.DataFrame:
         ``episodes`` (learned episodes), ``fit_hours``, ``policy_hours``, ``hours`` and
         ``minutes_per_episode``.
     """
-    import torch
-
     frames = []
     for run in find_runs(roots):
         df = read_episodes(run / EPISODES_CSV)
@@ -141,7 +140,7 @@ def compute_time(roots, cache_dirs=()) -> pd.DataFrame:
         frames.append(df.assign(_run=str(run), _finished=finished))
     cached = [p for d in map(Path, cache_dirs) for p in [*d.glob("*.pt"), *d.glob("*.partial")]]
     for path in sorted(p for p in cached if p.suffix == ".pt" or not p.with_suffix(".pt").exists()):
-        rows = torch.load(path, weights_only=False)["rows"]
+        rows = torch.load(path, weights_only=True)["rows"]
         frames.append(pd.DataFrame(rows).assign(_run=str(path), _finished=path.suffix == ".pt"))
     if not frames:
         raise ValueError(f"no {EPISODES_CSV} below {', '.join(map(str, roots))} and no cached pre-training")
