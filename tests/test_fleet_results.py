@@ -15,7 +15,14 @@ from hydra import compose, initialize_config_dir
 from fleet_rl.fleet.cli import CONFIG_DIR, one_line
 from fleet_rl.fleet.collect import collect, compute_time
 from fleet_rl.fleet.config import EXPERIMENTS
-from fleet_rl.fleet.results import CORRELATION_COLUMNS, EPISODE_COLUMNS, SWEEP_COLUMNS, write_csv, write_json
+from fleet_rl.fleet.results import (
+    CORRELATION_COLUMNS,
+    EPISODE_COLUMNS,
+    SELECTION_COLUMNS,
+    SWEEP_COLUMNS,
+    write_csv,
+    write_json,
+)
 from fleet_rl.fleet.sharing import most_similar
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -93,6 +100,17 @@ def _fixture_sweep(root: Path, seeds=(0, 1, 2), episodes=3):
                 run = root / name / f"seed={s}"
                 write_csv(run / "episodes.csv", rows, EPISODE_COLUMNS)
                 write_json(run / "status.json", {"finished": True})
+                if name == "most_similar":  # the models that chose: the target's row of C over all five
+                    c = np.eye(5)
+                    c[0, 1:] = c[1:, 0] = [0.99, 0.9, 0.8, 0.95]
+                    select = {"seed": s, "agents": [0, 1, 2, 3, 4], "coupling": "dependent", "role": "select"}
+                    plan = {"seed": s, "agents": [0, 1], "coupling": "dependent", "role": "plan"}
+                    matrices = [
+                        {**m, "episode": k, "correlation": (c if m is select else c[:2, :2]).tolist()}
+                        for k in range(1, episodes + 1)
+                        for m in (select, plan)
+                    ]
+                    write_json(run / "correlation_matrices.json", matrices)
     for s in seeds:
         rows, corr = [], []
         for m in (0.5, 1.0, 2.0):
@@ -120,6 +138,9 @@ def test_collect_and_plot_scripts_write_the_files(tmp_path):
     assert set(cart["experiment"]) == {"target_only", "all_agents", "most_similar"} and len(cart) == 3 * 3 * 4
     corr = pd.read_csv(out / "correlations.csv")
     assert list(corr.columns) == CORRELATION_COLUMNS and len(corr) == 3 * 3 * 3
+    sel = pd.read_csv(out / "selection.csv")  # 3 seeds, 3 episodes, 4 candidates; the plan models left out
+    assert list(sel.columns) == SELECTION_COLUMNS and len(sel) == 3 * 3 * 4
+    assert sel.groupby("agent_b")["correlation"].first().to_dict() == {1: 0.99, 2: 0.9, 3: 0.8, 4: 0.95}
 
     r = subprocess.run(
         [sys.executable, str(ROOT / "scripts" / "plot.py"), "--results", str(out)], capture_output=True, text=True
@@ -129,6 +150,8 @@ def test_collect_and_plot_scripts_write_the_files(tmp_path):
         assert (out / name).stat().st_size > 1000
     # most_similar shares with agent 1 unless (k + s) % 3 == 0: 6 of 9 learned episodes
     assert "most_similar chose agent 1 in 67% of 9 learned episodes" in r.stdout
+    assert "mean over 9 choices: agent 1 0.990 (min 0.990), agent 2 0.900" in r.stdout
+    assert "margin of the chosen agent over the next: mean 0.040, min 0.040" in r.stdout
     assert "Upper Bound" not in r.stdout and "upper_bound" in r.stdout
     assert "upper_bound vs naive:" in r.stdout and "paired by seed" in r.stdout
 

@@ -3,8 +3,10 @@
 Every directory below the given roots that holds an ``episodes.csv`` is a run. Rows keep the
 columns of the runs (:data:`~fleet_rl.fleet.results.EPISODE_COLUMNS`); the pendulum file holds
 Figure 1's experiments (``correlation_sweep``'s episodes stay in its run directories; its
-correlations go to ``correlations.csv``). The same (experiment, seed, agent, episode) found in two
-runs is an error: collect one sweep (or disjoint sweeps) at a time.
+correlations go to ``correlations.csv``; ``most_similar``'s learned correlations of the target with
+every fleet agent, on which each episode's choice rests, go to ``selection.csv``). The same
+(experiment, seed, agent, episode) found in two runs is an error: collect one sweep (or disjoint
+sweeps) at a time.
 
 :func:`compute_time` adds up the hours the runs (and the fleet agents' cached pre-training) spent
 fitting models and searching policies, from the timings their rows carry.
@@ -24,6 +26,9 @@ from fleet_rl.fleet.results import (
     CORRELATIONS_CSV,
     EPISODE_COLUMNS,
     EPISODES_CSV,
+    MATRICES_JSON,
+    SELECTION_COLUMNS,
+    SELECTION_CSV,
     STATUS_JSON,
     atomic_write_text,
     read_episodes,
@@ -71,7 +76,7 @@ def collect(roots, out_dir: str | Path = "results", finished_only: bool = False)
     runs = find_runs(roots)
     if not runs:
         raise ValueError(f"no {EPISODES_CSV} below {', '.join(map(str, roots))}")
-    episodes, correlations = [], []
+    episodes, correlations, selection = [], [], []
     for run in runs:
         status = run / STATUS_JSON
         if status.exists() and not json.loads(status.read_text()).get("finished", False):
@@ -82,6 +87,7 @@ def collect(roots, out_dir: str | Path = "results", finished_only: bool = False)
         episodes.append(read_episodes(run / EPISODES_CSV))
         if (run / CORRELATIONS_CSV).exists():
             correlations.append(pd.read_csv(run / CORRELATIONS_CSV))
+        selection += _selection_rows(run)
     if not episodes:
         raise ValueError(f"no finished run below {', '.join(map(str, roots))}")
     df = pd.concat(episodes, ignore_index=True)
@@ -105,9 +111,34 @@ def collect(roots, out_dir: str | Path = "results", finished_only: bool = False)
         corr = corr.sort_values(key, kind="stable")
         written["correlations"] = out_dir / CORRELATIONS_CSV
         _write(corr, written["correlations"])
+    if selection:
+        sel = pd.DataFrame(selection, columns=SELECTION_COLUMNS)
+        key = ["seed", "episode", "agent_a", "agent_b"]
+        _check_unique(sel, key, "selection correlations")
+        written["selection"] = out_dir / SELECTION_CSV
+        _write(sel.sort_values(key, kind="stable"), written["selection"])
     for name, path in written.items():
         log.debug("%s: %s", name, path)
     return written
+
+
+def _selection_rows(run: Path, target: int = 0) -> list[dict]:
+    """``C[target, j]`` for every other agent ``j`` of each model fitted to choose whom to share
+    with (role ``select`` in the run's correlation matrices; ``most_similar`` runs only)."""
+    path = run / MATRICES_JSON
+    if not path.exists():
+        return []
+    rows = []
+    for m in json.loads(path.read_text()):
+        if m.get("role") != "select":
+            continue
+        agents, corr = m["agents"], m["correlation"]
+        i = agents.index(target)
+        for j, a in enumerate(agents):
+            if a != target:
+                rows.append({"seed": m["seed"], "episode": m["episode"], "agent_a": target, "agent_b": a})
+                rows[-1]["correlation"] = corr[i][j]
+    return rows
 
 
 def _plan_seconds(rows: pd.DataFrame) -> tuple[float, float]:

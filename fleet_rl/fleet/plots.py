@@ -19,7 +19,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 from scipy import stats
 
-from fleet_rl.fleet.results import read_episodes
+from fleet_rl.fleet.results import SELECTION_CSV, read_episodes
 
 __all__ = [
     "LABELS",
@@ -178,6 +178,19 @@ def plot_correlations(corr: pd.DataFrame, path: Path) -> Path:
     return _save(fig, path)
 
 
+def _selection_summary(sel: pd.DataFrame) -> list[str]:
+    """How clearly ``most_similar``'s choices stood out: the target's learned ``C[0, j]`` per
+    candidate, and the margin of the most correlated agent over the next (per choice)."""
+    g = sel.groupby("agent_b")["correlation"].agg(["mean", "min", "size"])
+    cells = ", ".join(f"agent {a} {r['mean']:.3f} (min {r['min']:.3f})" for a, r in g.iterrows())
+    top2 = sel.groupby(["seed", "episode"])["correlation"].apply(lambda c: c.nlargest(2).to_numpy())
+    margin = np.array([t[0] - t[1] for t in top2 if len(t) == 2])
+    out = [f"  learned C[0, j] at the choice, mean over {g['size'].max()} choices: {cells}"]
+    if len(margin):
+        out.append(f"  margin of the chosen agent over the next: mean {margin.mean():.3f}, min {margin.min():.3f}")
+    return out
+
+
 def _mean_ci(mean: float, half_width: float) -> str:
     """``"mean±ci"``, or ``"mean±n/a"`` where one trial gives no interval."""
     return f"{mean:.2f}±" + ("n/a" if math.isnan(half_width) else f"{half_width:.2f}")
@@ -216,6 +229,8 @@ def summary(results: str | Path) -> str:
             ms = df[(df["experiment"] == "most_similar") & (df["agent"] == 0) & (df["episode"] > 0)]
             rate = float((ms["shared_with"] == "1").mean()) if len(ms) else float("nan")
             lines.append(f"most_similar chose agent 1 in {rate:.0%} of {len(ms)} learned episodes (paper: 79%)")
+            if (results / SELECTION_CSV).exists():
+                lines += _selection_summary(pd.read_csv(results / SELECTION_CSV))
         lines.append("")
     path = results / "correlations.csv"
     if path.exists():

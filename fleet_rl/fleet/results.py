@@ -17,9 +17,11 @@ __all__ = [
     "EPISODE_COLUMNS",
     "SWEEP_COLUMNS",
     "CORRELATION_COLUMNS",
+    "SELECTION_COLUMNS",
     "EPISODES_CSV",
     "CORRELATIONS_CSV",
     "MATRICES_JSON",
+    "SELECTION_CSV",
     "STATUS_JSON",
     "atomic_write_bytes",
     "atomic_write_text",
@@ -45,10 +47,13 @@ EPISODE_COLUMNS = [
 ]
 SWEEP_COLUMNS = ["mass_b"]  # appended to EPISODE_COLUMNS by a sweep (correlation_sweep)
 CORRELATION_COLUMNS = ["seed", "episode", "agent_a", "agent_b", "mass_b", "correlation"]
+# most_similar's choice: the target's (agent_a's) learned correlation with each candidate agent_b
+SELECTION_COLUMNS = ["seed", "episode", "agent_a", "agent_b", "correlation"]
 
 EPISODES_CSV = "episodes.csv"
 CORRELATIONS_CSV = "correlations.csv"
 MATRICES_JSON = "correlation_matrices.json"
+SELECTION_CSV = "selection.csv"
 STATUS_JSON = "status.json"
 
 
