@@ -543,8 +543,8 @@ def bench_precision(args) -> None:
 
 
 _OVERRIDES_HELP = (
-    "Hydra overrides for the experiment that poses the problem, e.g. model.inducing_jitter=0 for the "
-    "plain FITC that Figures 1 and 2 ran"
+    "Hydra overrides for the experiment that poses the problem, after all options, e.g. "
+    "model.inducing_jitter=0 for the plain FITC that Figures 1 and 2 ran"
 )
 
 

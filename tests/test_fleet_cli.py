@@ -221,7 +221,7 @@ def test_finished_trials_keep_their_samples(runs):
     """The checkpoint keeps every finished trial's real episodes; their returns are the CSV's."""
     out = _ok(runs, "dependent_gp")
     (trial,) = load_samples(out)
-    assert trial["mass_b"] is None and sorted(trial["episodes"]) == [0, 1]
+    assert trial["trial"] == 0 and trial["mass_b"] is None and sorted(trial["episodes"]) == [0, 1]
     rows = _episodes(out)
     for agent, episodes in trial["episodes"].items():
         assert len(episodes) == 3  # the random episode and 2 learned ones
@@ -229,7 +229,7 @@ def test_finished_trials_keep_their_samples(runs):
         returns = rows[rows["agent"] == agent].sort_values("episode")["return"].to_numpy()
         assert np.array_equal(returns, [e.ret for e in episodes])
     swept = load_samples(_ok(runs, "sweep"))
-    assert [t["mass_b"] for t in swept] == [1.0, 2.0]
+    assert [(t["trial"], t["mass_b"]) for t in swept] == [(0, 1.0), (1, 2.0)]
     _ok(runs, "sweep_resumed")
     resumed = load_samples(runs[0] / "sweep_killed")  # killed after its first episode, then resumed
     for a, b in zip(swept, resumed, strict=True):

@@ -203,7 +203,7 @@ def test_compute_time_counts_each_plan_once(tmp_path):
         torch.save({"rows": rows}, cache / name)
     torch.save({"rows": rows}, cache / "a.partial")  # superseded by a.pt: not counted again
 
-    t = compute_time([root], [cache]).set_index("experiment")
+    t = compute_time([root], [cache, cache]).set_index("experiment")  # a directory named twice counts once
     hours = (t["hours"] * 3600).round(6).to_dict()
     assert hours == {
         "naive": 60.0,
@@ -222,6 +222,8 @@ def test_compute_time_counts_each_plan_once(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     assert "total: 0.10 h over 10 learned episodes" in r.stdout
+    with pytest.raises(ValueError, match="no such cache directory"):
+        compute_time([root], [tmp_path / "no_cache"])
 
 
 def test_config_couplings_are_the_models():

@@ -120,11 +120,12 @@ def load_samples(run_dir: str | Path) -> list[dict]:
     """The real episodes of a run directory's finished trials, in trial order.
 
     Returns:
-        One dict per finished trial: ``mass_b`` (the swept pole mass of a ``correlation_sweep``
-        trial, else ``None``) and ``episodes``, the learners' episodes by agent, episode 0 the
-        random one: ``{agent: [Episode(states [H + 1, S], actions [H, U], rewards [H]), ...]}``.
-        Runs whose trials finished before the checkpoints kept them (the committed Figure 1-3
-        sweeps) give ``[]``.
+        One dict per finished trial that kept its samples: ``trial`` (its index in the run),
+        ``mass_b`` (the swept pole mass of a ``correlation_sweep`` trial, else ``None``) and
+        ``episodes``, the learners' episodes by agent, episode 0 the random one:
+        ``{agent: [Episode(states [H + 1, S], actions [H, U], rewards [H]), ...]}``. Trials that
+        finished before the checkpoints kept samples are missing (the committed Figure 1-3
+        sweeps give ``[]``; a sweep continued with newer code, only its later trials).
 
     Raises:
         ValueError: ``run_dir`` holds no checkpoint.
@@ -134,7 +135,11 @@ def load_samples(run_dir: str | Path) -> list[dict]:
         raise ValueError(f"no {CHECKPOINT} in {run_dir}")
     state = torch.load(path, weights_only=True)
     return [
-        {"mass_b": t["mass_b"], "episodes": {int(a): episodes_from_state(e) for a, e in t["episodes"].items()}}
+        {
+            "trial": t["trial"],
+            "mass_b": t["mass_b"],
+            "episodes": {int(a): episodes_from_state(e) for a, e in t["episodes"].items()},
+        }
         for t in state.get("samples", [])
     ]
 

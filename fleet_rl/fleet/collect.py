@@ -122,17 +122,20 @@ def collect(roots, out_dir: str | Path = "results", finished_only: bool = False)
     return written
 
 
-def _selection_rows(run: Path, target: int = 0) -> list[dict]:
+def _selection_rows(run: Path) -> list[dict]:
     """``C[target, j]`` for every other agent ``j`` of each model fitted to choose whom to share
-    with (role ``select`` in the run's correlation matrices; ``most_similar`` runs only)."""
+    with (role ``select`` in the run's correlation matrices; ``most_similar`` runs only). The
+    target is the first agent of the same episode's planning model, ``(target, chosen)``."""
     path = run / MATRICES_JSON
     if not path.exists():
         return []
+    matrices = json.loads(path.read_text())
+    owner = {m["episode"]: m["agents"][0] for m in matrices if m.get("role") == "plan"}
     rows = []
-    for m in json.loads(path.read_text()):
+    for m in matrices:
         if m.get("role") != "select":
             continue
-        agents, corr = m["agents"], m["correlation"]
+        agents, corr, target = m["agents"], m["correlation"], owner[m["episode"]]
         i = agents.index(target)
         for j, a in enumerate(agents):
             if a != target:
@@ -154,9 +157,16 @@ def compute_time(roots, cache_dirs=()) -> pd.DataFrame:
     """Hours of model fitting and policy search, per experiment, of the runs below ``roots``.
 
     Read from the rows' ``fit_seconds`` and ``policy_seconds`` (wall-clock seconds of the process,
-    so under whatever else ran beside it); the real episodes' simulation is left out. The fleet
-    agents' pre-training is read from the rows of the cache files (``*.pt``, and ``*.partial`` for
-    one still under way, unless its ``*.pt`` exists) in ``cache_dirs``, as experiment ``pretrain``.
+    so under whatever else ran beside it); left out are the real episodes' simulation and the
+    work of an episode that was killed before it finished (it is run again, and counted, on
+    resume). An episode's rows count each plan once: rows with equal ``policy_seconds`` are one
+    shared policy's search, and the fit is the largest ``fit_seconds`` (per-agent policies share
+    one fitted model in every experiment here). The fleet agents' pre-training is read from the
+    rows of every cache file (``*.pt``, and ``*.partial`` for one still under way, unless its
+    ``*.pt`` exists) in ``cache_dirs``, as experiment ``pretrain``.
+
+    Raises:
+        ValueError: a cache directory does not exist, or nothing to count.
 
     Returns:
         One row per experiment: ``runs`` (run directories or pre-trained agents), ``finished``,
@@ -169,7 +179,10 @@ def compute_time(roots, cache_dirs=()) -> pd.DataFrame:
         status = run / STATUS_JSON
         finished = status.exists() and json.loads(status.read_text()).get("finished", False)
         frames.append(df.assign(_run=str(run), _finished=finished))
-    cached = [p for d in map(Path, cache_dirs) for p in [*d.glob("*.pt"), *d.glob("*.partial")]]
+    for d in map(Path, cache_dirs):
+        if not d.is_dir():
+            raise ValueError(f"no such cache directory: {d}")
+    cached = {p.resolve() for d in map(Path, cache_dirs) for p in [*d.glob("*.pt"), *d.glob("*.partial")]}
     for path in sorted(p for p in cached if p.suffix == ".pt" or not p.with_suffix(".pt").exists()):
         rows = torch.load(path, weights_only=True)["rows"]
         frames.append(pd.DataFrame(rows).assign(_run=str(path), _finished=path.suffix == ".pt"))

@@ -185,7 +185,7 @@ def _selection_summary(sel: pd.DataFrame) -> list[str]:
     cells = ", ".join(f"agent {a} {r['mean']:.3f} (min {r['min']:.3f})" for a, r in g.iterrows())
     top2 = sel.groupby(["seed", "episode"])["correlation"].apply(lambda c: c.nlargest(2).to_numpy())
     margin = np.array([t[0] - t[1] for t in top2 if len(t) == 2])
-    out = [f"  learned C[0, j] at the choice, mean over {g['size'].max()} choices: {cells}"]
+    out = [f"  learned C[target, j] at the choice, mean over {g['size'].max()} choices: {cells}"]
     if len(margin):
         out.append(f"  margin of the chosen agent over the next: mean {margin.mean():.3f}, min {margin.min():.3f}")
     return out

@@ -267,7 +267,8 @@ def run_experiment(cfg: DictConfig, out_dir: str | Path) -> Path:
                     )
                 state["trial_state"] = trial.snapshot()
                 if trial.next_episode > cfg.episodes:  # keep the finished trial's samples (load_samples)
-                    done_trial = {"mass_b": plan.sweep_values[t], "episodes": state["trial_state"]["data"]}
+                    mass = None if plan.sweep_values[t] is None else float(plan.sweep_values[t])
+                    done_trial = {"trial": t, "mass_b": mass, "episodes": state["trial_state"]["data"]}
                     state.setdefault("samples", []).append(done_trial)
                     state["trial"], state["trial_state"] = t + 1, None
                     state["finished"] = t + 1 == len(plan.fleets)
