@@ -6,6 +6,7 @@ python scripts/bench.py batch      # pendulum rollouts: one start distribution a
 python scripts/bench.py refit CKPT # fit convergence: a learn.py checkpoint's data fitted with 100, 300, 1000 iterations
 python scripts/bench.py search     # policy search, eager against compiled, from perturbed starts of one search problem
 python scripts/bench.py precision  # rounding error of one search problem's expected return (threads, compile, order)
+python scripts/bench.py ridge RUN_DIR ...  # plain FITC against FITC with the ridge on a run's checkpointed problem
 
 Each n of ``moments`` runs in a fresh process, so the peak memory it prints belongs to that n alone
 (the resident set of the process, libraries included; the imports alone are printed first), and
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import torch
 
@@ -293,6 +295,84 @@ def bench_refit(args) -> None:
                 loss = (-model.marginal_log_likelihood() + model.penalty()).item() / len(x)
             line.append(f"{it} iterations: {loss:.4f} ({time.perf_counter() - t0:.1f} s)")
         print(f"  {k} episodes, n={len(x)}: " + "; ".join(line))
+
+
+def bench_ridge(args) -> None:
+    """Plain FITC against FITC with the ridge, on the planning problems a run's checkpoint holds.
+
+    For each run directory (an unfinished trial's checkpoint, of an experiment without fleet
+    agents), its last finished learned episode ``k``: each policy's model is fitted again to the
+    samples of episodes ``< k`` (the fit is deterministic; the largest relative difference from the
+    hyperparameters the run recorded is printed), and the policy found at
+    ``k`` is rolled out through it with plain FITC (``inducing_jitter=0``), with the ridge (the
+    config's value, or ``1e-6``) and through the exact GP. Printed beside the ``predicted_return``
+    the run recorded: a plain-FITC value that matches it checks the rebuild; one that differs from
+    the ridge's by far more than the ridge's own effect would mean lost digits.
+    """
+    from hydra import compose, initialize_config_dir
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    from fleet_rl.fleet.checkpoint import CHECKPOINT, config_hash
+    from fleet_rl.fleet.cli import CONFIG_DIR
+    from fleet_rl.fleet.runner import build_plan, trial_setup
+    from fleet_rl.fleet.trial import Trial
+    from fleet_rl.pilco.loop import transitions
+    from fleet_rl.pilco.search import expected_return
+
+    torch.set_num_threads(args.threads)
+    for run in map(Path, args.runs):
+        state = torch.load(run / CHECKPOINT, weights_only=True)
+        overrides = [str(o) for o in OmegaConf.load(run / ".hydra" / "overrides.yaml")]
+        with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+            cfg = compose("config", overrides=[*overrides, "model.inducing_jitter=0", "progress=false"])
+        if config_hash(cfg) != state["config_hash"]:
+            raise SystemExit(f"bench.py ridge: {run} was not run as plain FITC with {overrides}")
+        plan = build_plan(cfg)
+        ts = state["trial_state"]
+        if plan.fleet_agents or ts is None or ts["next_episode"] < 2:
+            raise SystemExit(
+                f"bench.py ridge: {run} holds no learned episode of an unfinished trial without fleet agents"
+            )
+        trial = Trial(trial_setup(plan, state["trial"], {}))
+        trial.restore(ts)
+        k = trial.next_episode - 1
+        mass = plan.sweep_values[state["trial"]]
+        ridge = args.jitter
+        for owner, policy in zip(trial.owners, trial.policies, strict=True):
+            ((key, rec),) = [(key, rec) for key, rec in ts["models"].items()]
+            names, coupling = key.split(":")
+            agents = [int(a) for a in names.split("|")]
+            xs, ys, tags = [], [], []
+            for i, a in enumerate(agents):
+                x, y = transitions(trial.data[a][:k], plan.fleets[state["trial"]].specs[a])
+                xs, ys, tags = xs + [x], ys + [y], tags + [torch.full((len(x),), i, dtype=torch.long)]
+            model = instantiate(cfg.model, _partial_=True)(num_agents=len(agents), coupling=coupling)
+            model.fit(torch.cat(xs), torch.cat(ys), torch.cat(tags))  # deterministic: the run's fit again
+            drift = max(
+                float(((getattr(model, h).detach() - rec[h]).abs() / rec[h].abs()).max())
+                for h in ("lengthscales", "signal_variances", "noise_variances")
+            )
+            spec = plan.fleets[state["trial"]].specs[owner]
+            values = {}
+            with torch.no_grad():
+                for label, jitter, sparse in (("plain", 0.0, None), ("ridge", ridge, None), ("exact", 0.0, False)):
+                    model.inducing_jitter = jitter
+                    terms = model.predictive_terms(agents.index(owner), sparse=sparse)
+                    values[label] = float(expected_return(policy, terms, spec, int(cfg.horizon)))
+            recorded = [
+                r["predicted_return"]
+                for r in state["rows"]
+                if r["agent"] == owner and r["episode"] == k and r.get("mass_b") == mass
+            ][-1]
+            print(
+                f"{run.name} mass_b={mass} episode {k} agent {owner} (n={model.train_inputs.shape[0]}, "
+                f"FITC: {model.uses_sparse()}, refit drift {drift:.1e}): recorded {recorded:.10g}, "
+                f"plain {values['plain']:.10g}, ridge {values['ridge']:.10g}, exact {values['exact']:.10g}; "
+                f"|ridge - plain| / plain {abs(values['ridge'] - values['plain']) / abs(values['plain']):.2e}, "
+                f"|plain - recorded| / recorded {abs(values['plain'] - recorded) / abs(recorded):.2e}"
+            )
+        plan.close()
 
 
 def _search_problem(overrides: list[str], episode: int = 1):
@@ -601,6 +681,11 @@ def main(argv=None) -> None:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help=_OVERRIDES_HELP)
     p.set_defaults(func=bench_search)
+    p = sub.add_parser("ridge", help="plain FITC against FITC with the ridge on checkpointed planning problems")
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run directories of unfinished plain-FITC trials")
+    p.add_argument("--jitter", type=float, default=1e-6, help="the ridge (model.inducing_jitter) to compare")
+    p.add_argument("--threads", type=int, default=1)
+    p.set_defaults(func=bench_ridge)
     p = sub.add_parser("precision", help="rounding error of one search problem's expected return")
     p.add_argument("--experiment", default="dependent_gp")
     p.add_argument("--seed", type=int, default=0)
