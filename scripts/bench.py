@@ -306,8 +306,9 @@ def bench_ridge(args) -> None:
     hyperparameters the run recorded is printed), and the policy found at
     ``k`` is rolled out through it with plain FITC (``inducing_jitter=0``), with the ridge (the
     config's value, or ``1e-6``) and through the exact GP. Printed beside the ``predicted_return``
-    the run recorded: a plain-FITC value that matches it checks the rebuild; one that differs from
-    the ridge's by far more than the ridge's own effect would mean lost digits.
+    the run recorded (a plain-FITC value that matches it checks the rebuild), with each FITC value's
+    relative distance from the exact GP's: plain FITC far from it, and far from the ridge's, would
+    mean lost digits.
     """
     from hydra import compose, initialize_config_dir
     from hydra.utils import instantiate
@@ -369,7 +370,8 @@ def bench_ridge(args) -> None:
                 f"{run.name} mass_b={mass} episode {k} agent {owner} (n={model.train_inputs.shape[0]}, "
                 f"FITC: {model.uses_sparse()}, refit drift {drift:.1e}): recorded {recorded:.10g}, "
                 f"plain {values['plain']:.10g}, ridge {values['ridge']:.10g}, exact {values['exact']:.10g}; "
-                f"|ridge - plain| / plain {abs(values['ridge'] - values['plain']) / abs(values['plain']):.2e}, "
+                f"relative to exact: plain {abs(values['plain'] / values['exact'] - 1):.2e}, "
+                f"ridge {abs(values['ridge'] / values['exact'] - 1):.2e}; "
                 f"|plain - recorded| / recorded {abs(values['plain'] - recorded) / abs(recorded):.2e}"
             )
         plan.close()
