@@ -1,0 +1,3 @@
+- seed=6
+- +experiment=correlation_sweep
+- threads=1

@@ -1,0 +1,3 @@
+- seed=7
+- +experiment=correlation_sweep
+- threads=1
