@@ -301,24 +301,23 @@ def bench_ridge(args) -> None:
     """Plain FITC against FITC with the ridge, on the planning problems a run's checkpoint holds.
 
     For each run directory (an unfinished trial's checkpoint, of an experiment without fleet
-    agents), its last finished learned episode ``k``: each policy's model is fitted again to the
-    samples of episodes ``< k`` (the fit is deterministic; the largest relative difference from the
-    hyperparameters the run recorded is printed), and the policy found at
-    ``k`` is rolled out through it with plain FITC (``inducing_jitter=0``), with the ridge (the
-    config's value, or ``1e-6``) and through the exact GP. Printed beside the ``predicted_return``
+    agents), its last finished learned episode ``k``: the episode's model is fitted again to the
+    samples of episodes ``< k`` as the trial fits it (deterministic; the largest relative difference
+    from the hyperparameters the run recorded is printed), and each policy found at ``k`` is rolled
+    out through it with plain FITC (``inducing_jitter=0``), with the ridge (``--jitter``, default
+    ``1e-6``) and through the exact GP. Printed beside the ``predicted_return``
     the run recorded (a plain-FITC value that matches it checks the rebuild), with each FITC value's
     relative distance from the exact GP's: plain FITC far from it, and far from the ridge's, would
     mean lost digits.
     """
     from hydra import compose, initialize_config_dir
-    from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
     from fleet_rl.fleet.checkpoint import CHECKPOINT, config_hash
     from fleet_rl.fleet.cli import CONFIG_DIR
+    from fleet_rl.fleet.config import Coupling
     from fleet_rl.fleet.runner import build_plan, trial_setup
     from fleet_rl.fleet.trial import Trial
-    from fleet_rl.pilco.loop import transitions
     from fleet_rl.pilco.search import expected_return
 
     torch.set_num_threads(args.threads)
@@ -339,25 +338,24 @@ def bench_ridge(args) -> None:
         trial.restore(ts)
         k = trial.next_episode - 1
         mass = plan.sweep_values[state["trial"]]
-        ridge = args.jitter
+        ((key, rec),) = ts["models"].items()  # the episode's one model (shared by per-agent policies)
+        names, coupling = key.split(":")
+        agents = tuple(int(a) for a in names.split("|"))
+        trial.data = {a: eps[:k] for a, eps in trial.data.items()}  # the samples episode k planned with
+        model, _, _ = trial._fit(agents, Coupling(coupling), {}, [], "plan")  # deterministic: the run's fit
+        drift = max(
+            float(((getattr(model, h).detach() - rec[h]).abs() / rec[h].abs()).max())
+            for h in ("lengthscales", "signal_variances", "noise_variances")
+        )
         for owner, policy in zip(trial.owners, trial.policies, strict=True):
-            ((key, rec),) = [(key, rec) for key, rec in ts["models"].items()]
-            names, coupling = key.split(":")
-            agents = [int(a) for a in names.split("|")]
-            xs, ys, tags = [], [], []
-            for i, a in enumerate(agents):
-                x, y = transitions(trial.data[a][:k], plan.fleets[state["trial"]].specs[a])
-                xs, ys, tags = xs + [x], ys + [y], tags + [torch.full((len(x),), i, dtype=torch.long)]
-            model = instantiate(cfg.model, _partial_=True)(num_agents=len(agents), coupling=coupling)
-            model.fit(torch.cat(xs), torch.cat(ys), torch.cat(tags))  # deterministic: the run's fit again
-            drift = max(
-                float(((getattr(model, h).detach() - rec[h]).abs() / rec[h].abs()).max())
-                for h in ("lengthscales", "signal_variances", "noise_variances")
-            )
             spec = plan.fleets[state["trial"]].specs[owner]
             values = {}
             with torch.no_grad():
-                for label, jitter, sparse in (("plain", 0.0, None), ("ridge", ridge, None), ("exact", 0.0, False)):
+                for label, jitter, sparse in (
+                    ("plain", 0.0, None),
+                    ("ridge", args.jitter, None),
+                    ("exact", 0.0, False),
+                ):
                     model.inducing_jitter = jitter
                     terms = model.predictive_terms(agents.index(owner), sparse=sparse)
                     values[label] = float(expected_return(policy, terms, spec, int(cfg.horizon)))
