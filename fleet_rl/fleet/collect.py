@@ -51,6 +51,12 @@ def find_runs(roots) -> list[Path]:
     return sorted(runs)
 
 
+def _finished(run: Path) -> bool:
+    """Whether the run's ``status.json`` says it finished (``False`` without one)."""
+    status = run / STATUS_JSON
+    return status.exists() and bool(json.loads(status.read_text()).get("finished", False))
+
+
 def _write(df: pd.DataFrame, path: Path) -> None:
     atomic_write_text(path, df.to_csv(index=False, lineterminator="\n"))
 
@@ -78,8 +84,7 @@ def collect(roots, out_dir: str | Path = "results", finished_only: bool = False)
         raise ValueError(f"no {EPISODES_CSV} below {', '.join(map(str, roots))}")
     episodes, correlations, selection = [], [], []
     for run in runs:
-        status = run / STATUS_JSON
-        if status.exists() and not json.loads(status.read_text()).get("finished", False):
+        if (run / STATUS_JSON).exists() and not _finished(run):
             if finished_only:
                 log.info("run %s is not finished: left out", run)
                 continue
@@ -175,10 +180,7 @@ def compute_time(roots, cache_dirs=()) -> pd.DataFrame:
     """
     frames = []
     for run in find_runs(roots):
-        df = read_episodes(run / EPISODES_CSV)
-        status = run / STATUS_JSON
-        finished = status.exists() and json.loads(status.read_text()).get("finished", False)
-        frames.append(df.assign(_run=str(run), _finished=finished))
+        frames.append(read_episodes(run / EPISODES_CSV).assign(_run=str(run), _finished=_finished(run)))
     for d in map(Path, cache_dirs):
         if not d.is_dir():
             raise ValueError(f"no such cache directory: {d}")

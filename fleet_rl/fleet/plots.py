@@ -179,8 +179,8 @@ def plot_correlations(corr: pd.DataFrame, path: Path) -> Path:
 
 
 def _selection_summary(sel: pd.DataFrame) -> list[str]:
-    """How clearly ``most_similar``'s choices stood out: the target's learned ``C[0, j]`` per
-    candidate, and the margin of the most correlated agent over the next (per choice)."""
+    """How clearly ``most_similar``'s choices stood out: the target's learned ``C[target, j]`` per
+    candidate ``j``, and the margin of the most correlated agent over the next (per choice)."""
     g = sel.groupby("agent_b")["correlation"].agg(["mean", "min", "size"])
     cells = ", ".join(f"agent {a} {r['mean']:.3f} (min {r['min']:.3f})" for a, r in g.iterrows())
     top2 = sel.groupby(["seed", "episode"])["correlation"].apply(lambda c: c.nlargest(2).to_numpy())
