@@ -305,7 +305,7 @@ def bench_ridge(args) -> None:
     samples of episodes ``< k`` as the trial fits it (deterministic; the largest relative difference
     from the hyperparameters the run recorded is printed), and each policy found at ``k`` is rolled
     out through it with plain FITC (``inducing_jitter=0``), with the ridge (``--jitter``, default
-    ``1e-6``) and through the exact GP. Printed beside the ``predicted_return``
+    the model's, ``ModelConfig.inducing_jitter``) and through the exact GP. Printed beside the ``predicted_return``
     the run recorded (a plain-FITC value that matches it checks the rebuild), with each FITC value's
     relative distance from the exact GP's: plain FITC far from it, and far from the ridge's, would
     mean lost digits.
@@ -315,7 +315,7 @@ def bench_ridge(args) -> None:
 
     from fleet_rl.fleet.checkpoint import CHECKPOINT, config_hash
     from fleet_rl.fleet.cli import CONFIG_DIR
-    from fleet_rl.fleet.config import Coupling
+    from fleet_rl.fleet.config import Coupling, ModelConfig
     from fleet_rl.fleet.runner import build_plan, trial_setup
     from fleet_rl.fleet.trial import Trial
     from fleet_rl.pilco.search import expected_return
@@ -353,7 +353,7 @@ def bench_ridge(args) -> None:
             with torch.no_grad():
                 for label, jitter, sparse in (
                     ("plain", 0.0, None),
-                    ("ridge", args.jitter, None),
+                    ("ridge", ModelConfig.inducing_jitter if args.jitter is None else args.jitter, None),
                     ("exact", 0.0, False),
                 ):
                     model.inducing_jitter = jitter
@@ -683,7 +683,9 @@ def main(argv=None) -> None:
     p.set_defaults(func=bench_search)
     p = sub.add_parser("ridge", help="plain FITC against FITC with the ridge on checkpointed planning problems")
     p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run directories of unfinished plain-FITC trials")
-    p.add_argument("--jitter", type=float, default=1e-6, help="the ridge (model.inducing_jitter) to compare")
+    p.add_argument(
+        "--jitter", type=float, default=None, help="the ridge (model.inducing_jitter) to compare (default: the model's)"
+    )
     p.add_argument("--threads", type=int, default=1)
     p.set_defaults(func=bench_ridge)
     p = sub.add_parser("precision", help="rounding error of one search problem's expected return")

@@ -57,6 +57,10 @@ def _chains(tmp: Path) -> dict[str, list[tuple[str, list[str]]]]:
             run("plain_fitc", *dep, "model.inducing_jitter=0"),
             run("ridged", *dep, dir_name="plain_fitc"),
         ],
+        "former_ridge": [
+            run("former_ridge", *dep, "model.inducing_jitter=1e-6"),
+            run("default_ridge", *dep, dir_name="former_ridge"),
+        ],
         "again": [run("again", *dep)],
         "sweep": [run("sweep", *sweep)],
         "sweep_killed": [
@@ -204,11 +208,16 @@ def test_compiled_rollouts_give_the_eager_rows(runs):
 
 @pytest.mark.parametrize(
     "first, second, setting",
-    [("dependent_gp", "other_kind", "optim.compile=false"), ("plain_fitc", "ridged", "model.inducing_jitter=0")],
+    [
+        ("dependent_gp", "other_kind", "optim.compile=false"),
+        ("plain_fitc", "ridged", "model.inducing_jitter=0"),
+        ("former_ridge", "default_ridge", "model.inducing_jitter=1e-06"),
+    ],
 )
 def test_run_started_otherwise_says_which_setting_continues_it(runs, first, second, setting):
-    """A run directory started with the other kind of rollout steps, or with plain FITC (before the
-    ridge existed), is left as it is, and the one-line error names the override that continues it."""
+    """A run directory started with the other kind of rollout steps, with plain FITC (before the
+    ridge existed) or with the former default ridge, is left as it is, and the one-line error names
+    the override that continues it."""
     r = runs[1][second]
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()

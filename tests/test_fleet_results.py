@@ -242,6 +242,22 @@ def test_config_enums_list_what_the_library_accepts():
     assert sorted(f.value for f in PolicyForm) == sorted(FORMS)
 
 
+@pytest.mark.parametrize("group", ["dependent", "pooled", "independent"])
+def test_model_config_defaults_are_the_models(group):
+    """The model group's YAML, its schema and ``DependentGP`` itself give the same defaults."""
+    import dataclasses
+    import inspect
+
+    from fleet_rl.fleet.config import ModelConfig
+    from fleet_rl.models import DependentGP
+
+    signature = inspect.signature(DependentGP).parameters
+    yaml = _compose(f"model={group}").model
+    for f in dataclasses.fields(ModelConfig):
+        if f.name in signature and f.name != "coupling":  # the group sets the coupling
+            assert yaml[f.name] == f.default == signature[f.name].default, f.name
+
+
 def test_keys_added_at_their_old_behaviour_keep_the_config_hash():
     """Run directories written before ``policy.form``, ``optim.unit_steps``, ``policy.trig_lengthscale``
     or ``policy.noisy_input`` existed still resume."""

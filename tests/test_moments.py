@@ -176,10 +176,11 @@ def test_sparse_with_all_points_inducing_equals_full_model():
     sparse = moment_match(m.predictive_terms(2, sparse=True), mean[None], cov[None])
     for a, b in zip(full, sparse, strict=True):
         torch.testing.assert_close(a, b, atol=1e-8, rtol=0)
-    m.inducing_jitter = 1e-6  # the default ridge is a small perturbation (1.1e-5 here)
-    ridged = moment_match(m.predictive_terms(2, sparse=True), mean[None], cov[None])
-    for a, b in zip(full, ridged, strict=True):
-        torch.testing.assert_close(a, b, atol=1e-4, rtol=0)
+    for jitter, atol in ((1e-8, 1e-6), (1e-6, 1e-4)):  # the default ridge (and the former one) is a small
+        m.inducing_jitter = jitter  # perturbation, linear in the ridge: 1.1e-7 (and 1.1e-5) here
+        ridged = moment_match(m.predictive_terms(2, sparse=True), mean[None], cov[None])
+        for a, b in zip(full, ridged, strict=True):
+            torch.testing.assert_close(a, b, atol=atol, rtol=0)
 
 
 def _ill_conditioned_fitc(jitter):
@@ -190,7 +191,8 @@ def _ill_conditioned_fitc(jitter):
     return m, d["input_mean"], d["input_cov"]
 
 
-def test_inducing_ridge_keeps_the_digits_of_an_ill_conditioned_fitc():
+@pytest.mark.parametrize("jitter", [1e-8, 1e-6])  # the default, and the default until 2026-12-16
+def test_inducing_ridge_keeps_the_digits_of_an_ill_conditioned_fitc(jitter):
     # all_agents seed 2, episode 2: 300 of 1360 near-duplicate cart-pole inputs; output 2's
     # lengthscales are long, so K_mm^{-1} - Σ^{-1} reaches 1e15 and plain FITC's variance is noise
     m, mean, cov = _ill_conditioned_fitc(0.0)
@@ -198,7 +200,7 @@ def test_inducing_ridge_keeps_the_digits_of_an_ill_conditioned_fitc():
     plain = moment_match(m.predictive_terms(0, sparse=True), mean, cov)[1].diagonal(dim1=-2, dim2=-1)
     assert m.predictive_terms(0, sparse=True).k_inv.abs().max() > 1e13
     assert (plain[0, 2] - exact[0, 2]).abs() > 10 * exact[0, 2]
-    m, mean, cov = _ill_conditioned_fitc(1e-6)  # the default
+    m, mean, cov = _ill_conditioned_fitc(jitter)
     terms = m.predictive_terms(0)
     assert m.uses_sparse() and terms.k_inv.abs().max() < 1e7
     mu, sigma, _ = moment_match(terms, mean, cov)

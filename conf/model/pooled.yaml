@@ -11,4 +11,4 @@ sparse_threshold: 300
 num_inducing: 300
 inducing_seed: 0
 # ridge on the inducing kernel matrix, relative to each output's signal variance (0: plain FITC)
-inducing_jitter: 1.0e-06
+inducing_jitter: 1.0e-08

@@ -117,7 +117,7 @@ class ModelConfig:
     sparse_threshold: int | None = 300  # FITC moment matching above this many samples (null: never)
     num_inducing: int = 300
     inducing_seed: int = 0
-    inducing_jitter: float = 1e-6  # ridge on K_mm relative to the signal variance (0: plain FITC)
+    inducing_jitter: float = 1e-8  # ridge on K_mm relative to the signal variance (0: plain FITC)
 
 
 @dataclass

@@ -192,20 +192,31 @@ def _summary(rows: list[dict]) -> str:
     return f"{', '.join(parts)}; n={r0['n_train']}, fit {r0['fit_seconds']:.1f} s, policy {r0['policy_seconds']:.1f} s"
 
 
+# FITC ridges that committed runs were started with: plain FITC (before the ridge existed) and the
+# default until 2026-12-16 (Figure 3)
+FORMER_RIDGES = (0.0, 1e-6)
+
+
+def _override(group: str, key: str, value) -> str:
+    return f"{group}.{key}={str(value).lower() if isinstance(value, bool) else f'{value:g}'}"
+
+
 def _started_with(cfg: DictConfig, ckpt: Path) -> str | None:
     """The overrides (``"key=value ..."``) under which the run in ``ckpt`` was started, if it differs
-    from ``cfg`` only in the kind of rollout steps (``optim.compile``) or in FITC's ridge (plain FITC,
-    ``model.inducing_jitter=0``, before the ridge existed); else ``None``."""
-    flips = [{("optim", "compile"): not cfg.optim.compile}]
-    if float(cfg.model.get("inducing_jitter", 0.0)) != 0.0:
-        flips += [{("model", "inducing_jitter"): 0}, {**flips[0], ("model", "inducing_jitter"): 0}]
+    from ``cfg`` only in the kind of rollout steps (``optim.compile``) or in FITC's ridge (one of
+    :data:`FORMER_RIDGES`, e.g. ``model.inducing_jitter=0``); else ``None``."""
+    compile_flip = {("optim", "compile"): not cfg.optim.compile}
+    flips = [compile_flip]
+    for ridge in FORMER_RIDGES:
+        if ridge != float(cfg.model.get("inducing_jitter", 0.0)):
+            flips += [{("model", "inducing_jitter"): ridge}, {**compile_flip, ("model", "inducing_jitter"): ridge}]
     stored = torch.load(ckpt, weights_only=True).get("config_hash")
     for flip in flips:
         other = cfg.copy()
         for (group, key), value in flip.items():
             other[group][key] = value
         if config_hash(other) == stored:
-            return " ".join(f"{g}.{k}={str(v).lower()}" for (g, k), v in flip.items())
+            return " ".join(_override(g, k, v) for (g, k), v in flip.items())
     return None
 
 

@@ -94,8 +94,12 @@ class DependentGP(torch.nn.Module):
             adds an absolute ``1e-6``). Without it ``K_mm`` of a smooth output (long lengthscales,
             300 of thousands of points) has condition numbers near ``1e16``; the weights
             ``K_mm^{-1} - Σ^{-1}`` then reach ``1e15`` and the moment-matched variance loses all
-            its digits (it came out as ``-0.25`` in a cart-pole fleet run). ``0`` gives the plain
-            FITC, which equals the exact GP when every point is inducing.
+            its digits (it came out as ``-0.25`` in a cart-pole fleet run). The default ``1e-8``
+            bounds the condition number by about ``1 + 1e8 m``, and keeps the ridge's own
+            perturbation at the size of FITC's approximation error on the models checked (README, "The
+            model"; ``1e-6``, the default until 2026-12-16, moved pendulum expected returns by up to
+            ``1e-2`` relative).
+            ``0`` gives the plain FITC, which equals the exact GP when every point is inducing.
 
     Shapes:
         ``fit(inputs [n, D], targets [n, E], agents [n])``;
@@ -116,7 +120,7 @@ class DependentGP(torch.nn.Module):
         sparse_threshold: int | None = 300,
         num_inducing: int = 300,
         inducing_seed: int = 0,
-        inducing_jitter: float = 1e-6,
+        inducing_jitter: float = 1e-8,
     ):
         super().__init__()
         if not isinstance(num_agents, int) or num_agents < 1:
