@@ -1,0 +1,3 @@
+- seed=8
+- +experiment=correlation_sweep
+- threads=1
