@@ -283,6 +283,42 @@ def test_keys_added_at_their_old_behaviour_keep_the_config_hash():
     assert config_hash(OmegaConf.merge(old, {"model": {"inducing_jitter": 1e-6}})) != config_hash(old)
 
 
+def test_suggested_overrides_give_the_value_back():
+    """The override that the "pass ... to continue it" error names parses to the stored value."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from fleet_rl.fleet.runner import _override
+
+    parser = OverridesParser.create()
+    for value in (0.0, 1e-6, 1e-8, 1.234567e-7, 2.5, True, False):
+        (override,) = parser.parse_overrides([_override("model", "inducing_jitter", value)])
+        parsed = override.value()
+        assert parsed == value and isinstance(parsed, bool) == isinstance(value, bool), (value, parsed)
+
+
+@pytest.mark.parametrize(
+    "started, now, named",
+    [
+        ("1e-6", "1e-8", "model.inducing_jitter=1e-06"),
+        ("0", "1e-8", "model.inducing_jitter=0"),
+        ("1e-8", "1e-6", "model.inducing_jitter=1e-08"),  # today's default, resumed with another
+        ("1e-8", "1e-4", "model.inducing_jitter=1e-08"),
+        ("1e-4", "1e-8", None),  # a ridge no committed run used: the plain mismatch error
+    ],
+)
+def test_started_with_names_the_ridge_a_run_was_started_with(tmp_path, started, now, named):
+    from fleet_rl.fleet.checkpoint import config_hash
+    from fleet_rl.fleet.runner import _started_with
+
+    ckpt = tmp_path / "checkpoint.pt"
+
+    def cfg(ridge):
+        return _compose("+experiment=dependent_gp", f"model.inducing_jitter={ridge}")
+
+    torch.save({"config_hash": config_hash(cfg(started))}, ckpt)
+    assert _started_with(cfg(now), ckpt) == named
+
+
 def test_drop_added_defaults_takes_group_and_top_level_keys():
     from fleet_rl.fleet.checkpoint import drop_added_defaults
 

@@ -29,7 +29,7 @@ from tqdm.auto import tqdm
 from fleet_rl._malloc import keep_freed_memory
 from fleet_rl.fleet.agents import FleetEnv
 from fleet_rl.fleet.checkpoint import CHECKPOINT, FORMAT, config_hash, load_state, save_state
-from fleet_rl.fleet.config import EXPERIMENTS, Config, DataSharing, Policies
+from fleet_rl.fleet.config import EXPERIMENTS, Config, DataSharing, ModelConfig, Policies
 from fleet_rl.fleet.pretrain import fleet_samples
 from fleet_rl.fleet.results import EPISODES_CSV, write_results
 from fleet_rl.fleet.trial import Seeding, Trial, TrialSetup
@@ -197,17 +197,22 @@ def _summary(rows: list[dict]) -> str:
 FORMER_RIDGES = (0.0, 1e-6)
 
 
-def _override(group: str, key: str, value) -> str:
-    return f"{group}.{key}={str(value).lower() if isinstance(value, bool) else f'{value:g}'}"
+def _override(group: str, key: str, value: bool | float) -> str:
+    """``group.key=value`` as a command-line override that gives ``value`` back exactly."""
+    if isinstance(value, bool):
+        text = str(value).lower()
+    else:
+        text = str(int(value)) if float(value).is_integer() else repr(float(value))
+    return f"{group}.{key}={text}"
 
 
 def _started_with(cfg: DictConfig, ckpt: Path) -> str | None:
     """The overrides (``"key=value ..."``) under which the run in ``ckpt`` was started, if it differs
     from ``cfg`` only in the kind of rollout steps (``optim.compile``) or in FITC's ridge (one of
-    :data:`FORMER_RIDGES`, e.g. ``model.inducing_jitter=0``); else ``None``."""
+    :data:`FORMER_RIDGES` or today's default, e.g. ``model.inducing_jitter=0``); else ``None``."""
     compile_flip = {("optim", "compile"): not cfg.optim.compile}
     flips = [compile_flip]
-    for ridge in FORMER_RIDGES:
+    for ridge in (*FORMER_RIDGES, ModelConfig.inducing_jitter):
         if ridge != float(cfg.model.get("inducing_jitter", 0.0)):
             flips += [{("model", "inducing_jitter"): ridge}, {**compile_flip, ("model", "inducing_jitter"): ridge}]
     stored = torch.load(ckpt, weights_only=True).get("config_hash")
