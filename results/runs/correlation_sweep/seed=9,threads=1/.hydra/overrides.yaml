@@ -1,0 +1,3 @@
+- seed=9
+- +experiment=correlation_sweep
+- threads=1
