@@ -305,7 +305,7 @@ def bench_ridge(args) -> None:
     samples of episodes ``< k`` as the trial fits it (deterministic; the largest relative difference
     from the hyperparameters the run recorded is printed), and each policy found at ``k`` is rolled
     out through it with plain FITC (``inducing_jitter=0``), with the ridge (``--jitter``, default
-    today's ``ModelConfig.inducing_jitter``, 1e-8) and through the exact GP. Printed beside the ``predicted_return``
+    ``ModelConfig.inducing_jitter``, the config's) and through the exact GP. Printed beside the ``predicted_return``
     the run recorded (a plain-FITC value that matches it checks the rebuild), with each FITC value's
     relative distance from the exact GP's: plain FITC far from it, and far from the ridge's, would
     mean lost digits.
@@ -684,7 +684,10 @@ def main(argv=None) -> None:
     p = sub.add_parser("ridge", help="plain FITC against FITC with the ridge on checkpointed planning problems")
     p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="run directories of unfinished plain-FITC trials")
     p.add_argument(
-        "--jitter", type=float, default=None, help="the ridge (model.inducing_jitter) to compare (default 1e-8)"
+        "--jitter",
+        type=float,
+        default=None,
+        help="the ridge (model.inducing_jitter) to compare (default: the config's)",
     )
     p.add_argument("--threads", type=int, default=1)
     p.set_defaults(func=bench_ridge)
