@@ -321,6 +321,7 @@ def bench_ridge(args) -> None:
     from fleet_rl.pilco.search import expected_return
 
     torch.set_num_threads(args.threads)
+    ridge = ModelConfig.inducing_jitter if args.jitter is None else args.jitter
     for run in map(Path, args.runs):
         state = torch.load(run / CHECKPOINT, weights_only=True)
         overrides = [str(o) for o in OmegaConf.load(run / ".hydra" / "overrides.yaml")]
@@ -353,7 +354,7 @@ def bench_ridge(args) -> None:
             with torch.no_grad():
                 for label, jitter, sparse in (
                     ("plain", 0.0, None),
-                    ("ridge", ModelConfig.inducing_jitter if args.jitter is None else args.jitter, None),
+                    ("ridge", ridge, None),
                     ("exact", 0.0, False),
                 ):
                     model.inducing_jitter = jitter
@@ -367,7 +368,7 @@ def bench_ridge(args) -> None:
             print(
                 f"{run.name} mass_b={mass} episode {k} agent {owner} (n={model.train_inputs.shape[0]}, "
                 f"FITC: {model.uses_sparse()}, refit drift {drift:.1e}): recorded {recorded:.10g}, "
-                f"plain {values['plain']:.10g}, ridge {values['ridge']:.10g}, exact {values['exact']:.10g}; "
+                f"plain {values['plain']:.10g}, ridge {ridge!r} {values['ridge']:.10g}, exact {values['exact']:.10g}; "
                 f"relative to exact: plain {abs(values['plain'] / values['exact'] - 1):.2e}, "
                 f"ridge {abs(values['ridge'] / values['exact'] - 1):.2e}; "
                 f"|plain - recorded| / recorded {abs(values['plain'] - recorded) / abs(recorded):.2e}"

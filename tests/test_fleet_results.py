@@ -244,14 +244,19 @@ def test_config_enums_list_what_the_library_accepts():
 
 @pytest.mark.parametrize("group", ["dependent", "pooled", "independent"])
 def test_model_config_defaults_are_the_models(group):
-    """The model group's YAML, its schema and ``DependentGP`` itself give the same defaults."""
+    """The model group's YAML lists every key of its schema, and YAML, schema and ``DependentGP``
+    itself give the same defaults."""
     import dataclasses
     import inspect
+
+    from omegaconf import OmegaConf
 
     from fleet_rl.fleet.config import ModelConfig
     from fleet_rl.models import DependentGP
 
     signature = inspect.signature(DependentGP).parameters
+    listed = OmegaConf.load(Path(CONFIG_DIR) / "model" / f"{group}.yaml")
+    assert set(listed) == {f.name for f in dataclasses.fields(ModelConfig)}  # the YAML shows every key
     yaml = _compose(f"model={group}").model
     for f in dataclasses.fields(ModelConfig):
         if f.name in signature and f.name != "coupling":  # the group sets the coupling
