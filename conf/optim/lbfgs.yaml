@@ -3,3 +3,7 @@ method: lbfgs
 iterations: 75
 restarts: 3    # fresh policies tried when a search ends on the reward's plateau (expected return < plateau) or its start cannot be rolled out
 plateau: 0.01
+# torch.compile the rollout steps (opt-in; README, "Experiments and sweeps")
+compile: false
+# line searches start at the full step after the first
+unit_steps: false
