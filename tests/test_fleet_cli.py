@@ -61,6 +61,13 @@ def _chains(tmp: Path) -> dict[str, list[tuple[str, list[str]]]]:
             run("former_ridge", *dep, "model.inducing_jitter=1e-6"),
             run("default_ridge", *dep, dir_name="former_ridge"),
         ],
+        "ridge_named": [  # a sweep's run dir, continued with the ridge named: the same directory
+            (name, [*RUN, "-m", *dep, *extra, f"hydra.sweep.dir={tmp / 'ridge_named'}"])
+            for name, extra in (
+                ("ridge_unnamed", ["stop_after_episode=1"]),
+                ("ridge_named", ["model.inducing_jitter=1e-08"]),
+            )
+        ],
         "again": [run("again", *dep)],
         "sweep": [run("sweep", *sweep)],
         "sweep_killed": [
@@ -224,6 +231,21 @@ def test_run_started_otherwise_says_which_setting_continues_it(runs, first, seco
     assert len(lines) == 1 and f"pass {setting} to continue it" in lines[0], r.stderr
     rows = _episodes(_ok(runs, first))  # the first run's rows, all episodes of both agents, untouched
     assert sorted(rows["episode"].unique()) == [0, 1, 2] and len(rows) == 6
+
+
+def test_naming_the_ridge_continues_the_run_in_its_own_directory(runs):
+    """``model.inducing_jitter`` is left out of the run directory's name: a sweep killed after
+    episode 1 and rerun with the ridge named (today's default) resumes in the same directory and
+    gives the uninterrupted run's rows."""
+    tmp, results = runs
+    assert results["ridge_unnamed"].returncode == 0, results["ridge_unnamed"].stderr[-3000:]
+    r = results["ridge_named"]
+    assert r.returncode == 0, r.stderr[-3000:]
+    (out,) = (tmp / "ridge_named" / "dependent_gp").iterdir()
+    assert "model.inducing_jitter" not in out.name
+    assert "resuming after" in r.stdout + r.stderr
+    a, b = _episodes(out), _episodes(_ok(runs, "dependent_gp"))
+    pd.testing.assert_frame_equal(a.drop(columns=TIMINGS), b.drop(columns=TIMINGS))
 
 
 def test_finished_trials_keep_their_samples(runs):
