@@ -6,7 +6,7 @@ hydra:
     subdir: ${experiment.name}/${hydra.job.override_dirname}
   launcher:
     _target_: hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher
-    n_jobs: 1
+    n_jobs: 2
     backend: null
     prefer: processes
     require: null
@@ -122,7 +122,7 @@ hydra:
   overrides:
     hydra:
     - hydra/launcher=joblib
-    - hydra.launcher.n_jobs=1
+    - hydra.launcher.n_jobs=2
     - hydra.sweep.dir=results/runs
     - hydra.mode=MULTIRUN
     task:
