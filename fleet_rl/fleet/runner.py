@@ -236,7 +236,10 @@ def run_experiment(cfg: DictConfig, out_dir: str | Path) -> Path:
     except ValueError:
         started = _started_with(cfg, ckpt)
         if started:
-            raise ValueError(f"{ckpt} holds this run with {started}: pass {started} to continue it") from None
+            raise ValueError(
+                f"{ckpt} holds this run with {started}: pass {started} to continue it, or give this run "
+                "a directory of its own (hydra.run.dir, or hydra.sweep.subdir in a sweep)"
+            ) from None
         raise
     csv_path = out_dir / EPISODES_CSV
     if state["finished"]:
