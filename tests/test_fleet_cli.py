@@ -61,11 +61,12 @@ def _chains(tmp: Path) -> dict[str, list[tuple[str, list[str]]]]:
             run("former_ridge", *dep, "model.inducing_jitter=1e-6"),
             run("default_ridge", *dep, dir_name="former_ridge"),
         ],
-        "ridge_named": [  # a sweep's run dir, continued with the ridge named: the same directory
+        "ridge_named": [  # a sweep started at the former ridge, rerun without it, then with it named
             (name, [*RUN, "-m", *dep, *extra, f"hydra.sweep.dir={tmp / 'ridge_named'}"])
             for name, extra in (
-                ("ridge_unnamed", ["stop_after_episode=1"]),
-                ("ridge_named", ["model.inducing_jitter=1e-08"]),
+                ("ridge_started", ["model.inducing_jitter=1e-6", "stop_after_episode=1"]),
+                ("ridge_unnamed", []),
+                ("ridge_named", ["model.inducing_jitter=1e-06"]),
             )
         ],
         "again": [run("again", *dep)],
@@ -234,18 +235,40 @@ def test_run_started_otherwise_says_which_setting_continues_it(runs, first, seco
 
 
 def test_naming_the_ridge_continues_the_run_in_its_own_directory(runs):
-    """``model.inducing_jitter`` is left out of the run directory's name: a sweep killed after
-    episode 1 and rerun with the ridge named (today's default) resumes in the same directory and
-    gives the uninterrupted run's rows."""
+    """``model.inducing_jitter`` is left out of the run directory's name: a sweep started at the
+    former ridge and killed after episode 1, rerun without it, stops with the error that names the
+    override; rerun with it, it resumes in the same directory and gives the uninterrupted run's rows."""
     tmp, results = runs
-    assert results["ridge_unnamed"].returncode == 0, results["ridge_unnamed"].stderr[-3000:]
+    assert results["ridge_started"].returncode == 0, results["ridge_started"].stderr[-3000:]
+    assert "pass model.inducing_jitter=1e-06 to continue it" in results["ridge_unnamed"].stderr
     r = results["ridge_named"]
     assert r.returncode == 0, r.stderr[-3000:]
     (out,) = (tmp / "ridge_named" / "dependent_gp").iterdir()
     assert "model.inducing_jitter" not in out.name
     assert "resuming after" in r.stdout + r.stderr
-    a, b = _episodes(out), _episodes(_ok(runs, "dependent_gp"))
+    a, b = _episodes(out), _episodes(_ok(runs, "former_ridge"))
     pd.testing.assert_frame_equal(a.drop(columns=TIMINGS), b.drop(columns=TIMINGS))
+
+
+def test_a_run_directory_in_use_is_refused(tmp_path):
+    """A second process given a run directory that a run holds stops with a one-line error and
+    writes nothing there (two sweep jobs that share a directory cannot write over each other)."""
+    from fleet_rl.fleet.checkpoint import file_lock
+
+    out = tmp_path / "busy"
+    with file_lock(out / "run", wait=False) as taken:
+        assert taken
+        r = subprocess.run(
+            [*RUN, "+experiment=dependent_gp", *TINY, f"hydra.run.dir={out}"],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "is being run by another process" in lines[0], r.stderr
+    assert not (out / "checkpoint.pt").exists() and not (out / "episodes.csv").exists()
 
 
 def test_finished_trials_keep_their_samples(runs):

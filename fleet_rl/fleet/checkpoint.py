@@ -10,6 +10,8 @@ checkpoint is an error, not a silent mix.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import io
 import json
@@ -90,6 +92,26 @@ def save_state(path: Path, state: dict) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+@contextlib.contextmanager
+def file_lock(path: Path, wait: bool):
+    """Hold an exclusive ``flock`` on ``path``'s ``.lock`` file; yields whether it was taken.
+
+    With ``wait=False`` it yields ``False`` at once if another process holds the lock. The lock dies
+    with its process, so a killed holder never leaves it stale.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_suffix(".lock"), "a") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            yield True
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
 def load_state(path: Path, expected_hash: str) -> dict | None:
     """The checkpoint at ``path`` (``None`` if there is none).
 
@@ -101,7 +123,8 @@ def load_state(path: Path, expected_hash: str) -> dict | None:
     state = torch.load(path, weights_only=True)
     if state.get("format") != FORMAT or state.get("config_hash") != expected_hash:
         raise ValueError(
-            f"{path} holds a run of a different configuration: choose another hydra.run.dir or delete that directory"
+            f"{path} holds a run of a different configuration: choose another hydra.run.dir (in a sweep, a "
+            "hydra.sweep.subdir that names what the jobs differ in) or delete that directory"
         )
     return state
 

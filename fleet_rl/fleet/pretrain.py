@@ -14,8 +14,6 @@ then compute the same entry twice (identical files), as before.
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import logging
 from pathlib import Path
 
@@ -28,6 +26,7 @@ from fleet_rl.fleet.checkpoint import (
     drop_added_defaults,
     episodes_from_state,
     episodes_to_state,
+    file_lock,
     load_state,
     save_state,
     stable_hash,
@@ -134,22 +133,6 @@ def pretrain_agent(
     return trial.samples()[agent], rows
 
 
-@contextlib.contextmanager
-def _entry_lock(path: Path, wait: bool):
-    """Hold an exclusive ``flock`` on ``path``'s ``.lock`` file; yields whether it was taken."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.with_suffix(".lock"), "a") as fh:
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            yield False
-            return
-        try:
-            yield True
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
-
-
 def _load_entry(path: Path, key: str) -> list[Episode]:
     entry = torch.load(path, weights_only=True)
     if entry.get("key") != key:
@@ -172,7 +155,7 @@ def fleet_samples(cfg: DictConfig, fleet: FleetEnv, agents: list[int], cache_dir
     def take(a: int, wait: bool) -> bool:
         """Load or compute agent ``a``'s entry under its lock; ``False`` if another run holds it."""
         key, path = entries[a]
-        with _entry_lock(path, wait) as taken:
+        with file_lock(path, wait) as taken:
             if not taken:
                 return False
             if path.exists():

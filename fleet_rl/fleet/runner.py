@@ -28,7 +28,7 @@ from tqdm.auto import tqdm
 
 from fleet_rl._malloc import keep_freed_memory
 from fleet_rl.fleet.agents import FleetEnv
-from fleet_rl.fleet.checkpoint import CHECKPOINT, FORMAT, config_hash, load_state, save_state
+from fleet_rl.fleet.checkpoint import CHECKPOINT, FORMAT, config_hash, file_lock, load_state, save_state
 from fleet_rl.fleet.config import EXPERIMENTS, Config, DataSharing, ModelConfig, Policies
 from fleet_rl.fleet.pretrain import fleet_samples
 from fleet_rl.fleet.results import EPISODES_CSV, write_results
@@ -226,9 +226,25 @@ def _started_with(cfg: DictConfig, ckpt: Path) -> str | None:
 
 
 def run_experiment(cfg: DictConfig, out_dir: str | Path) -> Path:
-    """Run (or continue, or skip if finished) the experiment ``cfg`` in ``out_dir``; return ``episodes.csv``."""
+    """Run (or continue, or skip if finished) the experiment ``cfg`` in ``out_dir``; return ``episodes.csv``.
+
+    The run holds ``out_dir/run.lock`` throughout, so a second process given the same directory
+    (two sweep jobs whose overrides differ only in a key left out of the directory's name) stops
+    with a one-line error instead of writing over the first one's checkpoint.
+    """
     out_dir = Path(out_dir)
     plan = build_plan(cfg)  # everything is checked before any compute
+    with file_lock(out_dir / "run", wait=False) as taken:
+        if not taken:
+            plan.close()
+            raise ValueError(
+                f"{out_dir} is being run by another process: give this run a directory of its own "
+                "(hydra.run.dir, or in a sweep a hydra.sweep.subdir that names what the jobs differ in)"
+            )
+        return _run_locked(cfg, out_dir, plan)
+
+
+def _run_locked(cfg: DictConfig, out_dir: Path, plan: ExperimentPlan) -> Path:
     h = config_hash(cfg)
     ckpt = out_dir / CHECKPOINT
     try:
