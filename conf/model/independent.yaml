@@ -4,7 +4,7 @@ coupling: independent
 shared_correlation: true
 fit_iterations: 100
 noise_floor: 1.0e-06
-# Cholesky jitter escalations (x10 from 1e-10 of the mean diagonal) before a fit raises
+# Cholesky jitter escalations (x10 from 1e-10 of the mean diagonal) before a factorisation (fit, posterior, FITC) raises
 max_jitter_tries: 6
 snr_max: 500.0
 lengthscale_max: 100.0

@@ -78,7 +78,7 @@ class DependentGP(torch.nn.Module):
             Figure 2 reports) or one per output (``[E, A, A]``).
         noise_floor: lower bound of the noise variances.
         max_jitter_tries: how many times the Cholesky jitter escalates (x10 from 1e-10 of the
-            mean diagonal) before :meth:`fit` raises.
+            mean diagonal) before a factorisation (:meth:`fit`, the posterior, FITC's) raises.
         fit_iterations: L-BFGS iterations of the marginal-likelihood fit.
         snr_max, lengthscale_max: PILCO-style penalty (hypCurb): the signal-to-noise ratio
             ``alpha/sigma`` above ``snr_max`` and lengthscales above ``lengthscale_max`` times
