@@ -252,7 +252,8 @@ def test_naming_the_ridge_continues_the_run_in_its_own_directory(runs):
 
 def test_a_run_directory_in_use_is_refused(tmp_path):
     """A second process given a run directory that a run holds stops with a one-line error and
-    writes nothing there (two sweep jobs that share a directory cannot write over each other)."""
+    writes no checkpoint or results there (two sweep jobs that share a directory cannot write over
+    each other's; Hydra's own ``.hydra/`` files and log are written before the run starts)."""
     from fleet_rl.fleet.checkpoint import file_lock
 
     out = tmp_path / "busy"

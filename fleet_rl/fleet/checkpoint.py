@@ -92,6 +92,13 @@ def save_state(path: Path, state: dict) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+# the way out named by the errors of a run directory that another run holds or started
+OWN_DIRECTORY = (
+    "give this run a directory of its own (hydra.run.dir, or in a sweep a hydra.sweep.subdir that names "
+    "what the jobs differ in)"
+)
+
+
 @contextlib.contextmanager
 def file_lock(path: Path, wait: bool):
     """Hold an exclusive ``flock`` on ``path``'s ``.lock`` file; yields whether it was taken.
@@ -122,10 +129,7 @@ def load_state(path: Path, expected_hash: str) -> dict | None:
         return None
     state = torch.load(path, weights_only=True)
     if state.get("format") != FORMAT or state.get("config_hash") != expected_hash:
-        raise ValueError(
-            f"{path} holds a run of a different configuration: choose another hydra.run.dir (in a sweep, a "
-            "hydra.sweep.subdir that names what the jobs differ in) or delete that directory"
-        )
+        raise ValueError(f"{path} holds a run of a different configuration: {OWN_DIRECTORY}, or delete that directory")
     return state
 
 

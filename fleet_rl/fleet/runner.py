@@ -28,7 +28,15 @@ from tqdm.auto import tqdm
 
 from fleet_rl._malloc import keep_freed_memory
 from fleet_rl.fleet.agents import FleetEnv
-from fleet_rl.fleet.checkpoint import CHECKPOINT, FORMAT, config_hash, file_lock, load_state, save_state
+from fleet_rl.fleet.checkpoint import (
+    CHECKPOINT,
+    FORMAT,
+    OWN_DIRECTORY,
+    config_hash,
+    file_lock,
+    load_state,
+    save_state,
+)
 from fleet_rl.fleet.config import EXPERIMENTS, Config, DataSharing, ModelConfig, Policies
 from fleet_rl.fleet.pretrain import fleet_samples
 from fleet_rl.fleet.results import EPISODES_CSV, write_results
@@ -237,10 +245,7 @@ def run_experiment(cfg: DictConfig, out_dir: str | Path) -> Path:
     with file_lock(out_dir / "run", wait=False) as taken:
         if not taken:
             plan.close()
-            raise ValueError(
-                f"{out_dir} is being run by another process: give this run a directory of its own "
-                "(hydra.run.dir, or in a sweep a hydra.sweep.subdir that names what the jobs differ in)"
-            )
+            raise ValueError(f"{out_dir} is being run by another process: {OWN_DIRECTORY}")
         return _run_locked(cfg, out_dir, plan)
 
 
@@ -252,10 +257,8 @@ def _run_locked(cfg: DictConfig, out_dir: Path, plan: ExperimentPlan) -> Path:
     except ValueError:
         started = _started_with(cfg, ckpt)
         if started:
-            raise ValueError(
-                f"{ckpt} holds this run with {started}: pass {started} to continue it, or give this run "
-                "a directory of its own (hydra.run.dir, or hydra.sweep.subdir in a sweep)"
-            ) from None
+            message = f"{ckpt} holds this run with {started}: pass {started} to continue it, or {OWN_DIRECTORY}"
+            raise ValueError(message) from None
         raise
     csv_path = out_dir / EPISODES_CSV
     if state["finished"]:
