@@ -324,6 +324,22 @@ def test_started_with_names_the_ridge_a_run_was_started_with(tmp_path, started, 
     assert _started_with(cfg(now), ckpt) == named
 
 
+def test_a_refused_run_closes_its_environments(tmp_path, monkeypatch):
+    """A checkpoint of another config is refused before any compute, and the plan's envs are
+    closed on that path too (as on the finished, stopped and lock-refused ones)."""
+    from fleet_rl.fleet import runner
+    from fleet_rl.fleet.checkpoint import config_hash
+
+    closed = []
+    monkeypatch.setattr(runner.ExperimentPlan, "close", lambda self: closed.append(self.name))
+    other = _compose("+experiment=dependent_gp", "model.inducing_jitter=1e-4")
+    torch.save({"config_hash": config_hash(other)}, tmp_path / "checkpoint.pt")
+    with pytest.raises(ValueError, match="checkpoint"):
+        runner.run_experiment(_compose("+experiment=dependent_gp"), tmp_path)
+    assert closed == ["dependent_gp"]
+    assert not (tmp_path / "episodes.csv").exists()
+
+
 def test_drop_added_defaults_takes_group_and_top_level_keys():
     from fleet_rl.fleet.checkpoint import drop_added_defaults
 

@@ -242,11 +242,13 @@ def run_experiment(cfg: DictConfig, out_dir: str | Path) -> Path:
     """
     out_dir = Path(out_dir)
     plan = build_plan(cfg)  # everything is checked before any compute
-    with file_lock(out_dir / "run", wait=False) as taken:
-        if not taken:
-            plan.close()
-            raise ValueError(f"{out_dir} is being run by another process: {OWN_DIRECTORY}")
-        return _run_locked(cfg, out_dir, plan)
+    try:
+        with file_lock(out_dir / "run", wait=False) as taken:
+            if not taken:
+                raise ValueError(f"{out_dir} is being run by another process: {OWN_DIRECTORY}")
+            return _run_locked(cfg, out_dir, plan)
+    finally:
+        plan.close()  # on every path: finished, stopped, refused or failed
 
 
 def _run_locked(cfg: DictConfig, out_dir: Path, plan: ExperimentPlan) -> Path:
@@ -264,7 +266,6 @@ def _run_locked(cfg: DictConfig, out_dir: Path, plan: ExperimentPlan) -> Path:
     if state["finished"]:
         write_results(out_dir, state, plan.sweep)
         log.info("%s seed=%d: already finished; results in %s", plan.name, cfg.seed, csv_path)
-        plan.close()
         return csv_path
     keep_freed_memory()  # glibc: reuse freed [n, n] blocks instead of faulting pages in again
     if cfg.threads:
@@ -320,6 +321,5 @@ def _run_locked(cfg: DictConfig, out_dir: Path, plan: ExperimentPlan) -> Path:
                     return csv_path
     finally:
         bar.close()
-        plan.close()
     log.info("%s seed=%d finished: %s", plan.name, cfg.seed, csv_path)
     return csv_path
