@@ -1,0 +1,4 @@
+- seed=9
+- +experiment=all_agents
+- threads=1
+- cache_dir=results/cache

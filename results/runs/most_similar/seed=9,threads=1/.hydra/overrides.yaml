@@ -1,0 +1,4 @@
+- seed=9
+- +experiment=most_similar
+- threads=1
+- cache_dir=results/cache
