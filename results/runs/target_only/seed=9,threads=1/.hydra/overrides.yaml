@@ -1,0 +1,4 @@
+- seed=9
+- +experiment=target_only
+- threads=1
+- cache_dir=results/cache
