@@ -334,7 +334,7 @@ def test_a_refused_run_closes_its_environments(tmp_path, monkeypatch):
     monkeypatch.setattr(runner.ExperimentPlan, "close", lambda self: closed.append(self.name))
     other = _compose("+experiment=dependent_gp", "model.inducing_jitter=1e-4")
     torch.save({"config_hash": config_hash(other)}, tmp_path / "checkpoint.pt")
-    with pytest.raises(ValueError, match="checkpoint"):
+    with pytest.raises(ValueError, match="holds a run of a different configuration"):
         runner.run_experiment(_compose("+experiment=dependent_gp"), tmp_path)
     assert closed == ["dependent_gp"]
     assert not (tmp_path / "episodes.csv").exists()
