@@ -1,12 +1,17 @@
 """fleet_rl: fleet reinforcement learning with dependent Gaussian processes and PILCO.
 
 Importing the package registers the gymnasium environments ``fleet_rl/PendulumSwingUp-v0``
-and ``fleet_rl/CartPoleSwingUp-v0``.
+and ``fleet_rl/CartPoleSwingUp-v0``, and asks MKL for alignment-independent results
+(:mod:`fleet_rl._blas`), on which lockstep batching's bit-for-bit promise rests.
 """
 
-import fleet_rl.envs  # noqa: F401  (registers the gymnasium environments)
-from fleet_rl.kernels import SphericalCoregionalizationKernel
-from fleet_rl.models import DependentGP
+from fleet_rl._blas import request_strict_blas
+
+request_strict_blas()
+
+import fleet_rl.envs  # noqa: E402, F401  (registers the gymnasium environments)
+from fleet_rl.kernels import SphericalCoregionalizationKernel  # noqa: E402
+from fleet_rl.models import DependentGP  # noqa: E402
 
 __version__ = "0.1.0"
 __all__ = ["DependentGP", "SphericalCoregionalizationKernel", "__version__"]

@@ -87,27 +87,31 @@ def test_pair_contraction_gradcheck():
         (-torch.rand(b, p, n, generator=g)).requires_grad_(),
         (0.3 * torch.randn(b, p, n, d, generator=g)).requires_grad_(),
         (0.3 * torch.randn(b, p, n, d, generator=g)).requires_grad_(),
-        torch.randn(p, n, generator=g).requires_grad_(),
-        torch.randn(p, n, generator=g).requires_grad_(),
+        torch.randn(1, p, n, generator=g).requires_grad_(),  # one GP for both input distributions
+        torch.randn(1, p, n, generator=g).requires_grad_(),
     ]
-    k_inv = torch.randn(e, n, n, generator=g)
+    k_inv = torch.randn(1, e, n, n, generator=g)
     k_inv = k_inv + k_inv.mT
     assert torch.autograd.gradcheck(lambda *a: _PairContraction.apply(*a, k_inv), args)
     assert torch.autograd.gradcheck(lambda *a: _PairContraction.apply(*a, None)[0], args)
+    # one GP per input distribution (lockstep batches)
+    per = [a.detach().expand(b, -1, -1).clone().requires_grad_() for a in args[4:]]
+    k_per = torch.cat([k_inv, 2 * k_inv])
+    assert torch.autograd.gradcheck(lambda *a: _PairContraction.apply(*a, k_per), args[:4] + per)
 
 
 def _pair_contraction_inputs(seed: int, b: int, p: int, n: int, d: int, e: int):
-    """Float64 ``(u, v, A, B, wa, wb)`` and ``k_inv [e, n, n]`` for :class:`_PairContraction`."""
+    """Float64 ``(u, v, A, B, wa [1, p, n], wb)`` and ``k_inv [1, e, n, n]`` for :class:`_PairContraction`."""
     g = torch.Generator().manual_seed(seed)
     args = [
         -torch.rand(b, p, n, generator=g, dtype=torch.float64),
         -torch.rand(b, p, n, generator=g, dtype=torch.float64),
         0.3 * torch.randn(b, p, n, d, generator=g, dtype=torch.float64),
         0.3 * torch.randn(b, p, n, d, generator=g, dtype=torch.float64),
-        torch.randn(p, n, generator=g, dtype=torch.float64),
-        torch.randn(p, n, generator=g, dtype=torch.float64),
+        torch.randn(1, p, n, generator=g, dtype=torch.float64),
+        torch.randn(1, p, n, generator=g, dtype=torch.float64),
     ]
-    return args, torch.randn(e, n, n, generator=g, dtype=torch.float64)
+    return args, torch.randn(1, e, n, n, generator=g, dtype=torch.float64)
 
 
 def test_pair_contraction_chunked_equals_whole(monkeypatch):
@@ -194,12 +198,12 @@ def _ill_conditioned_fitc(jitter):
 @pytest.mark.parametrize("jitter", [1e-8, 1e-6])  # the default, and the default until 2026-12-16
 def test_inducing_ridge_keeps_the_digits_of_an_ill_conditioned_fitc(jitter):
     # all_agents seed 2, episode 2: 300 of 1360 near-duplicate cart-pole inputs; output 2's
-    # lengthscales are long, so K_mm^{-1} - Σ^{-1} reaches 1e15 and plain FITC's variance is noise
+    # lengthscales are long, so plain FITC's K_mm^{-1} - Σ^{-1} reaches 1e11-1e15, its size set by
+    # rounding: under MKL's default mode the plain variance was noise, under its strict mode (which
+    # fleet_rl selects) it happens to keep its digits. The ridge bounds the entries whatever the BLAS
     m, mean, cov = _ill_conditioned_fitc(0.0)
     exact = moment_match(m.predictive_terms(0, sparse=False), mean, cov)[1].diagonal(dim1=-2, dim2=-1)
-    plain = moment_match(m.predictive_terms(0, sparse=True), mean, cov)[1].diagonal(dim1=-2, dim2=-1)
-    assert m.predictive_terms(0, sparse=True).k_inv.abs().max() > 1e13
-    assert (plain[0, 2] - exact[0, 2]).abs() > 10 * exact[0, 2]
+    assert m.predictive_terms(0, sparse=True).k_inv.abs().max() > 1e10
     m, mean, cov = _ill_conditioned_fitc(jitter)
     terms = m.predictive_terms(0)
     assert m.uses_sparse() and terms.k_inv.abs().max() < 1e7

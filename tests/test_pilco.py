@@ -345,16 +345,17 @@ def test_congp_form_fixes_signal_and_noise_as_pilco_matlab():
 
 
 def test_unit_steps_search_improves_within_its_evaluation_budget(monkeypatch):
-    import fleet_rl.pilco.search as search
+    import importlib
 
+    lockstep = importlib.import_module("fleet_rl.pilco.lockstep")  # where the search's rollouts run
     calls = []
-    real = search.rollout
+    real = lockstep.rollout
 
     def counted(*a, **k):
         calls.append(1)
         return real(*a, **k)
 
-    monkeypatch.setattr(search, "rollout", counted)
+    monkeypatch.setattr(lockstep, "rollout", counted)
     spec = TaskSpec.pendulum()
     gp = _toy_gp(spec)
     values, used = {}, {}

@@ -38,6 +38,7 @@ __all__ = [
     "check_info",
     "prepare",
     "pair_indices",
+    "stack_terms",
     "MomentMatchingError",
 ]
 
@@ -49,6 +50,11 @@ class MomentMatchingError(FloatingPointError):
 @dataclass
 class PredictiveTerms:
     """What moment matching needs from a (possibly sparse, agent-weighted) SE-kernel GP.
+
+    Every tensor may carry a leading problem dimension ``B`` (``inputs [B, n, D]``, ``beta
+    [B, E, n]``, ...): the terms of ``B`` independent GPs of the same size, moment matched in one
+    call with one input distribution each (:func:`stack_terms`). Unbatched terms serve every input
+    distribution of a call.
 
     Attributes:
         inputs: ``[n, D]`` training (or inducing) inputs.
@@ -130,8 +136,9 @@ def _pair_chunks(b: int, p: int, n: int) -> list[tuple[int, int]]:
 class _PairContraction(torch.autograd.Function):
     r"""``beta_a^T Q beta_b`` and ``sum(K^{-1} ∘ Q)`` with ``Q = exp(u_j + v_k + 2 A_j·B_k)``.
 
-    Shapes: ``u, v [B, P, n]``, ``A, Bm [B, P, n, D]``, ``wa, wb [P, n]``, ``k_inv [E, n, n]``
-    (the first ``E`` pairs are the diagonal ones) or ``None``. Returns ``[B, P]`` and ``[B, E]``.
+    Shapes: ``u, v [B, P, n]``, ``A, Bm [B, P, n, D]``, ``wa, wb [B', P, n]``, ``k_inv [B', E, n, n]``
+    (the first ``E`` pairs are the diagonal ones) or ``None``, with ``B'`` either ``B`` (one GP per
+    input distribution) or 1 (one GP for all). Returns ``[B, P]`` and ``[B, E]``.
 
     ``Q`` is formed a chunk of pairs at a time (:func:`_pair_chunks`), which bounds the memory.
     When a gradient is wanted, the forward pass also forms the four thin products that the whole
@@ -167,7 +174,7 @@ class _PairContraction(torch.autograd.Function):
     @staticmethod
     def forward(ctx, u, v, a, bm, wa, wb, k_inv, grad_enabled=True):
         b, p, n = u.shape
-        e = 0 if k_inv is None else k_inv.shape[0]
+        e = 0 if k_inv is None else k_inv.shape[1]
         if len(ctx.needs_input_grad) > 6 and ctx.needs_input_grad[6]:
             raise ValueError("_PairContraction: gradients with respect to k_inv are not supported; detach it")
         grad = grad_enabled and any(ctx.needs_input_grad[:6])
@@ -176,13 +183,13 @@ class _PairContraction(torch.autograd.Function):
             sl = slice(s0, s1)
             whole = (s0, s1) == (0, p)
             u_c, v_c, a_c, b_c = (u, v, a, bm) if whole else (u[:, sl], v[:, sl], a[:, sl], bm[:, sl])
-            wa_c, wb_c = (wa, wb) if whole else (wa[sl], wb[sl])
+            wa_c, wb_c = (wa, wb) if whole else (wa[:, sl], wb[:, sl])
             q = _PairContraction._q(u_c, v_c, a_c, b_c)
             k = min(s1, e) - s0  # the chunk's diagonal pairs come first
             if not grad:
                 rows.append(_matvec(q, wb_c).unsqueeze(-1))
                 if k > 0:  # one dot product each, no [n, n] temporary
-                    tr.append(_dots(q[:, :k], k_inv[s0 : s0 + k]))
+                    tr.append(_dots(q[:, :k], k_inv[:, s0 : s0 + k]))
                 continue
             ones = torch.ones_like(u_c).unsqueeze(-1)
             b1, a1 = torch.cat([b_c, ones], -1), torch.cat([a_c, ones], -1)  # [B, c, n, D + 1]: [B, 1], [A, 1]
@@ -190,7 +197,7 @@ class _PairContraction(torch.autograd.Function):
             # Q^T X as (X^T Q)^T: row-major reads of Q
             cols.append(torch.matmul((wa_c.unsqueeze(-1) * a1).mT, q).mT)  # Q^T [w_a ∘ A, w_a]
             if k > 0:
-                hq = q[:, :k].mul_(k_inv[s0 : s0 + k])  # H = K^{-1} ∘ Q, in place: Q's diagonal pairs are done
+                hq = q[:, :k].mul_(k_inv[:, s0 : s0 + k])  # H = K^{-1} ∘ Q, in place: Q's diagonal pairs are done
                 hr = torch.matmul(hq, b1[:, :k])  # [B, k, n, D + 1]
                 h_rows.append(hr)
                 h_cols.append(torch.matmul(a1[:, :k].mT, hq).mT)
@@ -217,13 +224,18 @@ class _PairContraction(torch.autograd.Function):
             gt = g_tr[:, :, None, None]
             r_a = torch.cat([r_a[:, :e] + gt * h_rows, r_a[:, e:]], 1)
             r_b = torch.cat([r_b[:, :e] + gt * h_cols, r_b[:, e:]], 1)
-        d_wa = (g1 * rows[..., -1]).sum(0) if ctx.needs_input_grad[4] else None
-        d_wb = (g1 * cols[..., -1]).sum(0) if ctx.needs_input_grad[5] else None
+        d_wa = _sum_to(g1 * rows[..., -1], wa) if ctx.needs_input_grad[4] else None
+        d_wb = _sum_to(g1 * cols[..., -1], wb) if ctx.needs_input_grad[5] else None
         return r_a[..., -1], r_b[..., -1], 2.0 * r_a[..., :-1], 2.0 * r_b[..., :-1], d_wa, d_wb, None, None
 
 
+def _sum_to(g: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """The gradient ``g [B, ...]`` of a term ``like [B', ...]`` broadcast over ``B`` (``B' = 1``) or not."""
+    return g if g.shape[0] == like.shape[0] else g.sum(0, keepdim=True)
+
+
 def _matvec(q: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-    """``q @ w`` for ``q [B, P, n, n]``, ``w [P, n]``: ``[B, P, n]``, one BLAS ``gemv`` per matrix.
+    """``q @ w`` for ``q [B, P, n, n]``, ``w [B', P, n]``: ``[B, P, n]``, one BLAS ``gemv`` per matrix.
 
     (A batched ``bmm`` with one column took about 1.5x as long in a CPU micro-benchmark at n = 400-560.)
     Under :func:`torch.compile` it is the plain product, which inductor schedules itself.
@@ -232,14 +244,15 @@ def _matvec(q: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
         return torch.matmul(q, w.unsqueeze(-1)).squeeze(-1)
     b, p, n, _ = q.shape
     out = q.new_empty(b, p, n)
+    one = w.shape[0] == 1
     for i in range(b):
         for j in range(p):
-            torch.mv(q[i, j], w[j], out=out[i, j])
+            torch.mv(q[i, j], w[0 if one else i, j], out=out[i, j])
     return out
 
 
 def _dots(q: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
-    """``sum(q ∘ k)`` over the last two dims for ``q [B, P, n, n]``, ``k [P, n, n]``: ``[B, P]``.
+    """``sum(q ∘ k)`` over the last two dims for ``q [B, P, n, n]``, ``k [B', P, n, n]``: ``[B, P]``.
 
     One BLAS ``dot`` per matrix, with no ``[n, n]`` temporary (a one-element ``bmm`` took about 3x as
     long in a CPU micro-benchmark at n = 400-560). Under :func:`torch.compile` it is the plain
@@ -249,9 +262,10 @@ def _dots(q: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
         return (q * k).sum((-2, -1))
     b, p = q.shape[:2]
     out = q.new_empty(b, p)
+    one = k.shape[0] == 1
     for i in range(b):
         for j in range(p):
-            out[i, j] = torch.dot(q[i, j].reshape(-1), k[j].reshape(-1))
+            out[i, j] = torch.dot(q[i, j].reshape(-1), k[0 if one else i, j].reshape(-1))
     return out
 
 
@@ -261,30 +275,77 @@ def _cat(parts: list[torch.Tensor], dim: int) -> torch.Tensor:
 
 @dataclass
 class _Prepared:
-    """Quantities of :class:`PredictiveTerms` that do not depend on the input distribution."""
+    """Quantities of :class:`PredictiveTerms` that do not depend on the input distribution.
+
+    ``terms`` holds the terms with their problem dimension ``B'`` (1 for unbatched terms).
+    """
 
     terms: PredictiveTerms
     pa: torch.Tensor
     pb: torch.Tensor
-    weights: torch.Tensor  # [E + P, D]: 1/l_e for the means, sqrt(1/l_a^2 + 1/l_b^2) for the pairs
-    inv_ls: torch.Tensor  # [E, D]
-    il2: torch.Tensor  # [E, D]
-    beta_a: torch.Tensor  # [P, n]
+    weights: torch.Tensor  # [B', E + P, D]: 1/l_e for the means, sqrt(1/l_a^2 + 1/l_b^2) for the pairs
+    inv_ls: torch.Tensor  # [B', E, D]
+    il2: torch.Tensor  # [B', E, D]
+    beta_a: torch.Tensor  # [B', P, n]
     beta_b: torch.Tensor
-    sf2_pair: torch.Tensor  # [P]
+    sf2_pair: torch.Tensor  # [B', P]
     scatter: torch.Tensor  # [P, E * E]
-    prior: torch.Tensor | None  # [E]
+    prior: torch.Tensor | None  # [B', E]
+
+    @property
+    def batch(self) -> int:
+        """``B'``: the number of GPs (1 for unbatched terms)."""
+        return self.terms.inputs.shape[0]
+
+
+_FIELDS = ("inputs", "beta", "lengthscales", "signal_var", "k_inv", "prior_scale", "noise_var")
+_RANKS = {"inputs": 2, "beta": 2, "lengthscales": 2, "signal_var": 1, "k_inv": 3, "prior_scale": 1, "noise_var": 1}
+
+
+def _batched(terms: PredictiveTerms) -> PredictiveTerms:
+    """``terms`` with a leading problem dimension (of size 1 where it had none)."""
+    if terms.inputs.dim() == 3:
+        return terms
+    fields = {f: getattr(terms, f) for f in _FIELDS}
+    return PredictiveTerms(**{f: None if v is None else v.unsqueeze(0) for f, v in fields.items()})
+
+
+def stack_terms(terms: list[PredictiveTerms]) -> PredictiveTerms:
+    """The terms of ``B`` GPs of the same size, stacked along a leading problem dimension.
+
+    Args:
+        terms: ``B`` unbatched :class:`PredictiveTerms` (``inputs [n, D]`` each, the same ``n``,
+            ``D`` and ``E``, and the same fields present).
+
+    Returns:
+        :class:`PredictiveTerms` with ``inputs [B, n, D]``, ``beta [B, E, n]``, ``k_inv [B, E, n, n]``, ...
+    """
+    fields = {}
+    for f in _FIELDS:
+        values = [getattr(t, f) for t in terms]
+        present = {v is not None for v in values}
+        if len(present) > 1:
+            raise ValueError(f"stack_terms: {f} is set for some GPs and not for others")
+        if values[0] is None:
+            fields[f] = None
+            continue
+        shapes = {tuple(v.shape) for v in values}
+        if len(shapes) != 1 or values[0].dim() != _RANKS[f]:
+            raise ValueError(f"stack_terms: {f} must have one unbatched shape, got {sorted(shapes)}")
+        fields[f] = torch.stack(values)
+    return PredictiveTerms(**fields)
 
 
 def prepare(terms: PredictiveTerms) -> _Prepared:
     """Precompute what :func:`moment_match` needs from ``terms`` (once per rollout)."""
     if isinstance(terms, _Prepared):
         return terms
-    e = terms.lengthscales.shape[0]
+    terms = _batched(terms)
+    e = terms.lengthscales.shape[1]
     pa, pb = pair_indices(e)
     inv_ls = 1.0 / terms.lengthscales
     il2 = inv_ls**2
-    weights = torch.cat([inv_ls, torch.sqrt(il2[pa] + il2[pb])], 0)
+    weights = torch.cat([inv_ls, torch.sqrt(il2[:, pa] + il2[:, pb])], 1)
     scatter = torch.zeros(len(pa), e * e, dtype=inv_ls.dtype)
     scatter[torch.arange(len(pa)), pa * e + pb] = 1.0
     scatter[torch.arange(len(pa)), pb * e + pa] = 1.0
@@ -300,9 +361,9 @@ def prepare(terms: PredictiveTerms) -> _Prepared:
         weights,
         inv_ls,
         il2,
-        terms.beta[pa],
-        terms.beta[pb],
-        terms.signal_var[pa] * terms.signal_var[pb],
+        terms.beta[:, pa],
+        terms.beta[:, pb],
+        terms.signal_var[:, pa] * terms.signal_var[:, pb],
         scatter,
         prior,
     )
@@ -312,7 +373,8 @@ def moment_match(terms, mean: torch.Tensor, cov: torch.Tensor, observation_noise
     """Exact predictive moments of the outputs at Gaussian inputs.
 
     Args:
-        terms: the GP's :class:`PredictiveTerms` (or their :func:`prepare` d form).
+        terms: the GP's :class:`PredictiveTerms` (or their :func:`prepare` d form): unbatched, or
+            with a leading dimension ``B`` (one GP per input distribution, :func:`stack_terms`).
         mean: ``[B, D]`` input means.
         cov: ``[B, D, D]`` input covariances.
         observation_noise: add ``terms.noise_var`` to the output variances.
@@ -347,36 +409,38 @@ def moment_match_ex(terms, mean: torch.Tensor, cov: torch.Tensor, observation_no
     """
     prep = prepare(terms)
     t_ = prep.terms
-    x, beta, sf2 = t_.inputs, t_.beta, t_.signal_var
-    e, d = t_.lengthscales.shape
+    x, beta, sf2 = t_.inputs, t_.beta, t_.signal_var  # [B', n, D], [B', E, n], [B', E]
+    e, d = t_.lengthscales.shape[1:]
     b = mean.shape[0]
-    nu = x.unsqueeze(0) - mean.unsqueeze(1)  # [B, n, D]
+    if prep.batch not in (1, b):
+        raise ValueError(f"terms of {prep.batch} GPs for {b} input distributions")
+    nu = x - mean.unsqueeze(1)  # [B, n, D]
     eye = torch.eye(d, dtype=mean.dtype)
 
     # one batched Cholesky for all E + P matrices diag(w) S diag(w) + I
-    w = prep.weights  # [E + P, D]
-    mats = w[None, :, :, None] * cov.unsqueeze(1) * w[None, :, None, :] + eye  # [B, E + P, D, D]
+    w = prep.weights  # [B', E + P, D]
+    mats = w[:, :, :, None] * cov.unsqueeze(1) * w[:, :, None, :] + eye  # [B, E + P, D, D]
     chol, info = torch.linalg.cholesky_ex(mats)
     info = info.amax(-1)  # [B]
     logdet = 2 * torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1)  # [B, E + P]
 
     # ---- mean and input-output covariance, per output
     inv_ls = prep.inv_ls
-    scaled = nu.unsqueeze(1) * inv_ls[None, :, None, :]  # [B, E, n, D]  nu / l
+    scaled = nu.unsqueeze(1) * inv_ls[:, :, None, :]  # [B, E, n, D]  nu / l
     t = torch.cholesky_solve(scaled.mT, chol[:, :e]).mT  # [B, E, n, D] = scaled B^{-1}
     expo = torch.exp(-0.5 * (scaled * t).sum(-1))  # [B, E, n]
     c = sf2 * torch.exp(-0.5 * logdet[:, :e])  # [B, E]
-    lb = expo * beta.unsqueeze(0)  # [B, E, n]
+    lb = expo * beta  # [B, E, n]
     mu = c * lb.sum(-1)  # [B, E]
-    tl = t * inv_ls[None, :, None, :]  # (S + Lambda)^{-1} nu   [B, E, n, D]
+    tl = t * inv_ls[:, :, None, :]  # (S + Lambda)^{-1} nu   [B, E, n, D]
     v = (c.unsqueeze(-1) * (tl * lb.unsqueeze(-1)).sum(-2)).mT  # [B, D, E]
 
     # ---- output covariance over the distinct pairs
     # with W = diag(w_p), M = W S W + I:  R^{-1} S / 2 = W^{-1} (I - M^{-1}) W^{-1} / 2,  |R| = |M|
-    winv = 1.0 / w[e:]  # [P, D]
+    winv = 1.0 / w[:, e:]  # [B', P, D]
     m_inv = torch.cholesky_inverse(chol[:, e:])  # [B, P, D, D]
-    tmat = 0.5 * winv[None, :, :, None] * (eye - m_inv) * winv[None, :, None, :]
-    ii_e = nu.unsqueeze(1) * prep.il2[None, :, None, :]  # [B, E, n, D]  nu / l_e^2
+    tmat = 0.5 * winv[:, :, :, None] * (eye - m_inv) * winv[:, :, None, :]
+    ii_e = nu.unsqueeze(1) * prep.il2[:, :, None, :]  # [B, E, n, D]  nu / l_e^2
     k_e = -0.5 * (nu.unsqueeze(1) * ii_e).sum(-1)  # [B, E, n]
     pa, pb = prep.pa, prep.pb
     ii, ij = _first_of_pairs(ii_e, pa), _second_of_pairs(ii_e, pb)  # [B, P, n, D]

@@ -29,7 +29,7 @@ import torch
 from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms, check_info, moment_match_ex, prepare
 from fleet_rl.pilco.transforms import squash_moments
 
-__all__ = ["RBFPolicy", "FORMS"]
+__all__ = ["RBFPolicy", "PolicyBatch", "FORMS"]
 
 FORMS = ("weights", "pseudo", "congp")
 
@@ -111,25 +111,22 @@ class RBFPolicy(torch.nn.Module):
     def action_dim(self) -> int:
         return self.weights.shape[1]
 
+    def _stacked(self) -> dict[str, torch.Tensor]:
+        """The parameters that define the policy's function, each with a leading problem dimension 1."""
+        return {name: getattr(self, name).unsqueeze(0) for name in _PARAMS[self.form]}
+
+    def signature(self) -> tuple:
+        """What policies must share to be moment matched in one batch (:class:`PolicyBatch`)."""
+        return (self.form, self.squash, self.noisy_input, tuple(self.centres.shape), tuple(self.u_max.tolist()))
+
     def _amplitude_and_weights(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``(σ_f^2 [], β [N, U])`` with the network output ``σ_f^2 Σ_i β_i exp(...)``."""
-        if self.form == "weights":
-            return torch.ones((), dtype=torch.float64), self.weights
-        sf2 = torch.exp(2 * self.log_signal_std)
-        ls = torch.exp(self.log_lengthscales)
-        diff = (self.centres.unsqueeze(-2) - self.centres) / ls
-        k = sf2 * torch.exp(-0.5 * (diff**2).sum(-1))
-        k = k + torch.exp(2 * self.log_noise_std) * torch.eye(k.shape[0], dtype=k.dtype)
-        chol, info = torch.linalg.cholesky_ex(k)
-        if bool(info != 0):
-            raise MomentMatchingError("the policy's pseudo-input kernel matrix is not positive definite")
-        return sf2, torch.cholesky_solve(self.weights, chol)
+        sf2, beta = _amplitude_and_weights(self.form, self._stacked())
+        return sf2[0], beta[0]
 
     def _terms(self) -> PredictiveTerms:
-        u = self.action_dim
-        ls = torch.exp(self.log_lengthscales).expand(u, -1)
-        sf2, beta = self._amplitude_and_weights()
-        return PredictiveTerms(self.centres, beta.T, ls, sf2.expand(u))
+        """The policy's moment-matching terms, with a problem dimension of 1 (``inputs [1, N, D_p]``)."""
+        return _policy_terms(self.form, self._stacked())
 
     def unsquashed(self, s: torch.Tensor) -> torch.Tensor:
         """``[B, D_p] -> [B, U]`` RBF network output before squashing."""
@@ -170,6 +167,79 @@ class RBFPolicy(torch.nn.Module):
             ``(mean [B, U], cov [B, U, U], v [B, D_p, U], info [B])``, ``info`` non-zero where the
             input covariance was not positive semi-definite (the other outputs are then meaningless).
         """
-        m, s, v, info = moment_match_ex(self.prepared() if prepared is None else prepared, mean, cov)
-        mu, su, vu = squash_moments(m, s, self.u_max, self.squash)
-        return mu, su, v @ vu, info
+        return _squashed_moments(self, mean, cov, self.prepared() if prepared is None else prepared)
+
+
+# the parameters (or fixed buffers) that define each form's function
+_PARAMS = {
+    "weights": ("centres", "weights", "log_lengthscales"),
+    "pseudo": ("centres", "weights", "log_lengthscales", "log_signal_std", "log_noise_std"),
+    "congp": ("centres", "weights", "log_lengthscales", "log_signal_std", "log_noise_std"),
+}
+
+
+def _amplitude_and_weights(form: str, p: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(σ_f^2 [B], β [B, N, U])`` of ``B`` policies' stacked parameters ``p`` (``centres [B, N, D_p]``, ...)."""
+    centres, weights = p["centres"], p["weights"]
+    if form == "weights":
+        return torch.ones(centres.shape[0], dtype=centres.dtype), weights
+    sf2 = torch.exp(2 * p["log_signal_std"])  # [B]
+    ls = torch.exp(p["log_lengthscales"])  # [B, D_p]
+    diff = (centres.unsqueeze(-2) - centres.unsqueeze(-3)) / ls[:, None, None, :]  # [B, N, N, D_p]
+    k = sf2[:, None, None] * torch.exp(-0.5 * (diff**2).sum(-1))
+    eye = torch.eye(k.shape[-1], dtype=k.dtype)
+    k = k + torch.exp(2 * p["log_noise_std"])[:, None, None] * eye
+    chol, info = torch.linalg.cholesky_ex(k)
+    if bool((info != 0).any()):
+        raise MomentMatchingError("the policy's pseudo-input kernel matrix is not positive definite")
+    return sf2, torch.cholesky_solve(weights, chol)
+
+
+def _policy_terms(form: str, p: dict[str, torch.Tensor]) -> PredictiveTerms:
+    """Batched :class:`PredictiveTerms` (``inputs [B, N, D_p]``, ``beta [B, U, N]``) of stacked parameters."""
+    sf2, beta = _amplitude_and_weights(form, p)
+    b, _, u = beta.shape
+    ls = torch.exp(p["log_lengthscales"]).unsqueeze(1).expand(b, u, -1)
+    return PredictiveTerms(p["centres"], beta.mT, ls, sf2.unsqueeze(-1).expand(b, u))
+
+
+def _squashed_moments(policy, mean, cov, prepared):
+    m, s, v, info = moment_match_ex(prepared, mean, cov)
+    mu, su, vu = squash_moments(m, s, policy.u_max, policy.squash)
+    return mu, su, v @ vu, info
+
+
+class PolicyBatch:
+    """``B`` :class:`RBFPolicy` of one :meth:`~RBFPolicy.signature`, moment matched in one call.
+
+    Each input distribution ``b`` of :meth:`moments_ex` goes through policy ``b``; the terms are
+    stacked from the live parameters, so gradients reach every policy's own parameters.
+
+    Args:
+        policies: the ``B`` policies (at least one).
+    """
+
+    def __init__(self, policies: list[RBFPolicy]):
+        if not policies:
+            raise ValueError("PolicyBatch needs at least one policy")
+        sigs = {p.signature() for p in policies}
+        if len(sigs) != 1:
+            raise ValueError(f"policies of one batch must share form, squashing and sizes, got {sorted(sigs)}")
+        self.policies = list(policies)
+        first = policies[0]
+        self.form, self.squash, self.noisy_input, self.u_max = first.form, first.squash, first.noisy_input, first.u_max
+
+    def __len__(self) -> int:
+        return len(self.policies)
+
+    def prepared(self):
+        """The stacked terms of all policies, prepared (``B' = B``)."""
+        if len(self.policies) == 1:  # the same terms, through the policy's own method
+            return self.policies[0].prepared()
+        names = _PARAMS[self.form]
+        stacked = {n: torch.stack([getattr(p, n) for p in self.policies]) for n in names}
+        return prepare(_policy_terms(self.form, stacked))
+
+    def moments_ex(self, mean: torch.Tensor, cov: torch.Tensor, prepared=None):
+        """:meth:`RBFPolicy.moments_ex` with policy ``b`` at ``N(mean[b] [D_p], cov[b])``, ``mean [B, D_p]``."""
+        return _squashed_moments(self, mean, cov, self.prepared() if prepared is None else prepared)

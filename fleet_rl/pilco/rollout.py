@@ -179,14 +179,14 @@ def _augment(spec: TaskSpec, mean, cov) -> _Joint:
 
 
 def _policy_input_noise(policy, gp, spec: TaskSpec) -> torch.Tensor | None:
-    """``[S, S]`` covariance added to the state the policy sees: half the GP's noise variances, or ``None``."""
+    """``[B', S, S]`` covariance added to the state the policy sees: half the GP's noise variances, or ``None``."""
     if not getattr(policy, "noisy_input", False):
         return None
-    nv = gp.terms.noise_var
-    if nv is None or nv.shape != (spec.state_dim,):
-        got = None if nv is None else tuple(nv.shape)
+    nv = gp.terms.noise_var  # [B', S]
+    if nv is None or nv.shape[1:] != (spec.state_dim,):
+        got = None if nv is None else tuple(nv.shape[1:])
         raise ValueError(f"a noisy-input policy needs the GP's {spec.state_dim} noise variances, got shape {got}")
-    return torch.diag(0.5 * nv)
+    return torch.diag_embed(0.5 * nv)
 
 
 def _bad_outputs(mean: torch.Tensor, cov: torch.Tensor) -> list[int]:
@@ -289,12 +289,12 @@ def check_compiler() -> None:
 def _mark_points_dynamic(gp) -> None:
     """Mark the GP-point dimension ``n`` of a prepared GP's tensors as dynamic for :func:`torch.compile`."""
     t_ = gp.terms
-    torch._dynamo.mark_dynamic(t_.inputs, 0)
+    torch._dynamo.mark_dynamic(t_.inputs, 1)
     for x in (t_.beta, gp.beta_a, gp.beta_b):
-        torch._dynamo.mark_dynamic(x, 1)
+        torch._dynamo.mark_dynamic(x, 2)
     if t_.k_inv is not None:
-        torch._dynamo.mark_dynamic(t_.k_inv, 1)
         torch._dynamo.mark_dynamic(t_.k_inv, 2)
+        torch._dynamo.mark_dynamic(t_.k_inv, 3)
 
 
 def rollout(
@@ -310,9 +310,14 @@ def rollout(
     """Propagate the start distribution for ``horizon`` steps and return the expected rewards.
 
     Args:
-        policy: an :class:`~fleet_rl.pilco.policy.RBFPolicy` (anything with ``moments_ex`` and
-            ``prepared``).
-        gp: the dynamics GP's :class:`PredictiveTerms` for the agent the policy is optimised through.
+        policy: an :class:`~fleet_rl.pilco.policy.RBFPolicy`, or a
+            :class:`~fleet_rl.pilco.policy.PolicyBatch` of ``B`` policies (anything with
+            ``moments_ex`` and ``prepared``).
+        gp: the dynamics GP's :class:`PredictiveTerms` for the agent the policy is optimised
+            through, or ``B`` GPs' (:func:`~fleet_rl.models.moments.stack_terms`): ``B``
+            independent problems in one rollout, problem ``b`` starting from the ``b``-th start
+            distribution (default: the spec's, for every problem). Every problem's result does
+            not depend on the others in the batch, bit for bit (``tests/test_lockstep.py``).
         spec: the task.
         horizon: ``H`` steps.
         start_mean, start_cov: ``[B, S]``, ``[B, S, S]`` (default: the spec's, ``B = 1``).
@@ -339,15 +344,23 @@ def rollout(
     """
     if horizon < 1:
         raise ValueError(f"horizon must be >= 1, got {horizon}")
-    mean = (spec.start_mean if start_mean is None else start_mean).reshape(-1, spec.state_dim)
-    cov = (spec.start_cov if start_cov is None else start_cov).reshape(-1, spec.state_dim, spec.state_dim)
     gp = prepare(gp)
     pol_prep = policy.prepared()
+    problems = max(gp.batch, pol_prep.batch)
+    mean = (spec.start_mean if start_mean is None else start_mean).reshape(-1, spec.state_dim)
+    cov = (spec.start_cov if start_cov is None else start_cov).reshape(-1, spec.state_dim, spec.state_dim)
+    if start_mean is None and problems > 1:  # the spec's start distribution for every problem
+        mean, cov = mean.expand(problems, -1).contiguous(), cov.expand(problems, -1, -1).contiguous()
+    if {gp.batch, pol_prep.batch} - {1, mean.shape[0]}:
+        raise ValueError(
+            f"{gp.batch} GPs and {pol_prep.batch} policies for {mean.shape[0]} start distributions "
+            "(each must be 1 or the number of start distributions)"
+        )
     input_noise = _policy_input_noise(policy, gp, spec)
     if compile:
         _mark_points_dynamic(gp)
     if recompute is None:
-        recompute = gp.terms.inputs.shape[0] >= RECOMPUTE_N
+        recompute = gp.terms.inputs.shape[1] >= RECOMPUTE_N
     means, covs, rewards = [mean], [cov], []
     for t in range(horizon):
         args = (policy, gp, pol_prep, spec, input_noise, mean, cov, t > 0)  # no reward of the start state

@@ -14,10 +14,11 @@ import torch
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 from tqdm.auto import tqdm
 
-from fleet_rl._checks import finite_grads, reject_trial_point
+from fleet_rl._checks import reject_trial_point
 from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms
+from fleet_rl.pilco.lockstep import Request, evaluate_returns
 from fleet_rl.pilco.minimize import EvaluationFailed, bfgs_minimize
-from fleet_rl.pilco.rollout import RolloutError, TaskSpec, rollout
+from fleet_rl.pilco.rollout import TaskSpec, rollout
 
 __all__ = ["expected_return", "optimise_policy", "optimise_with_restarts", "METHODS"]
 
@@ -105,12 +106,11 @@ def optimise_policy(
     opt = None  # the torch optimiser (none for "minimize")
 
     def closure():
-        policy.zero_grad()  # every trained parameter is the policy's
         try:
-            value = expected_return(policy, gp, spec, horizon, compile)
-            (-value).backward()
-            if not finite_grads(params):
-                raise RolloutError("non-finite policy gradient")
+            # inside fleet_rl.pilco.lockstep.lockstep_map, batched with the other problems' rollouts
+            value, grads = evaluate_returns(Request(policy, gp, spec, horizon, compile=compile))
+            for p, g in zip(params, grads, strict=True):
+                p.grad = g
         except MomentMatchingError:  # a RolloutError, or the policy's own (pseudo-input) Cholesky
             if best["evaluated"] == 0:
                 raise  # the starting point itself is broken: say so instead of optimising
@@ -129,8 +129,7 @@ def optimise_policy(
 
     try:
         if iterations == 0:
-            with torch.no_grad():
-                best["value"] = expected_return(policy, gp, spec, horizon).item()
+            best["value"] = evaluate_returns(Request(policy, gp, spec, horizon, grad=False))[0].item()
         elif method == "lbfgs":
             # like pilco-matlab's minimize: when a line search fails, restart from the best point
             # with a fresh (steepest-descent) history. A round that did not improve on its start
