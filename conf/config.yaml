@@ -10,6 +10,7 @@ defaults:
   - _self_
 
 seed: 0
+trials: 1          # seeds seed, seed+1, ..., seed+trials-1 in lockstep, in one process and one run directory
 episodes: 7        # learned episodes after the random one (episode 0)
 horizon: 40        # steps per episode and planning horizon
 cache_dir: ${hydra:runtime.cwd}/outputs/cache   # fleet agents' pre-training (cart-pole)

@@ -3,6 +3,7 @@
 python scripts/bench.py fit        # dependent-GP fit: 5 agents, 4 outputs, 1,500 samples
 python scripts/bench.py moments    # moment matching and rollouts, n in {100, 400, 1600}, vs TorchRL
 python scripts/bench.py batch      # pendulum rollouts: one start distribution against a batch of 10
+python scripts/bench.py trial      # target-only PILCO, 10 seeds: one lockstep process against 10 runs
 python scripts/bench.py refit CKPT # fit convergence: a learn.py checkpoint's data fitted with 100, 300, 1000 iterations
 python scripts/bench.py search     # policy search, eager against compiled, from perturbed starts of one search problem
 python scripts/bench.py precision  # rounding error of one search problem's expected return (threads, compile, order)
@@ -629,6 +630,82 @@ _OVERRIDES_HELP = (
 )
 
 
+# target-only PILCO in pilco-matlab's scenarios: the pendulum as scripts/learn.py ran it against
+# pilco-matlab (pseudo-input policy of 20 bases, L-BFGS, 75 iterations, 3 restarts), the cart-pole
+# as the cart-pole experiments run it (conf/scenario/pilco_cartpole.yaml)
+_TRIAL_PRESETS = {
+    "pendulum": [
+        "+experiment=target_only",
+        "env=pendulum",
+        "policy.form=pseudo",
+        "policy.num_basis=20",
+        "policy.squash=sin",
+        "policy.trig_lengthscale=1.0",
+        "policy.noisy_input=false",
+        "optim.method=lbfgs",
+        "optim.iterations=75",
+    ],
+    "cartpole": ["+experiment=target_only"],
+}
+
+
+def _run_cli(overrides: list[str]) -> float:
+    """Wall seconds of one ``scripts/run.py`` process (start-up included); raises if it fails."""
+    import subprocess
+    import sys
+
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, str(Path(__file__).parent / "run.py"), *overrides], check=True)
+    return time.perf_counter() - t0
+
+
+def _rows(csv: Path):
+    import pandas as pd
+
+    frame = pd.read_csv(csv).drop(columns=["fit_seconds", "policy_seconds"])  # wall-clock columns
+    return frame.sort_values(["seed", "episode", "agent"]).reset_index(drop=True)
+
+
+def bench_trial(args) -> None:
+    """Target-only PILCO, 1 random + ``episodes`` learned episodes, ``seeds`` seeds, on ``threads`` threads:
+    one process running the seeds in lockstep (``trials=K``) against one process per seed
+    (``trials=1``), one after another. Both through the command line, start-up included. Prints
+    both wall times, their ratio, the time per trial, and whether every seed's rows agree
+    (timings aside).
+    """
+    import tempfile
+
+    base = [*_TRIAL_PRESETS[args.env], f"episodes={args.episodes}", f"threads={args.threads}", "progress=false"]
+    base += list(args.overrides)
+    seeds = list(range(args.seed, args.seed + args.seeds))
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(args.out) if args.out else Path(tmp)
+        lock_dir = out / "lockstep"
+        t_lock = _run_cli([*base, f"seed={args.seed}", f"trials={args.seeds}", f"hydra.run.dir={lock_dir}"])
+        t_single = 0.0
+        singles = []
+        if not args.lockstep_only:
+            for s in seeds:
+                d = out / f"seed{s}"
+                t_single += _run_cli([*base, f"seed={s}", f"hydra.run.dir={d}"])
+                singles.append(_rows(d / "episodes.csv"))
+        together = _rows(lock_dir / "episodes.csv")
+    print(
+        f"trial: target-only {args.env}, 1 + {args.episodes} episodes, seeds {seeds[0]}-{seeds[-1]}, "
+        f"{args.threads} thread(s), {torch.__version__}"
+    )
+    print(f"  trials={args.seeds} in one process: {t_lock:8.1f} s ({t_lock / args.seeds:.1f} s per trial)")
+    if singles:
+        import pandas as pd
+
+        alone = pd.concat(singles).sort_values(["seed", "episode", "agent"]).reset_index(drop=True)
+        same = alone.equals(together)
+        print(f"  {args.seeds} runs of trials=1:     {t_single:8.1f} s ({t_single / args.seeds:.1f} s per trial)")
+        print(f"  lockstep is {t_single / t_lock:.2f}x faster; rows identical (timings aside): {same}")
+    mean = together.groupby("episode")["return"].mean()
+    print("  mean return per episode: " + " ".join(f"{v:.1f}" for v in mean))
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="cmd", required=True)
@@ -664,6 +741,16 @@ def main(argv=None) -> None:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=1)
     p.set_defaults(func=bench_batch)
+    p = sub.add_parser("trial", help="target-only PILCO trials: lockstep (trials=K) against one run per seed")
+    p.add_argument("--env", choices=sorted(_TRIAL_PRESETS), default="pendulum")
+    p.add_argument("--seeds", type=int, default=10, help="K: seeds seed ... seed + K - 1")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=int, default=7)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--lockstep-only", action="store_true", help="skip the K single runs")
+    p.add_argument("--out", default=None, help="keep the run directories here (default: a temporary directory)")
+    p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="more overrides for both")
+    p.set_defaults(func=bench_trial)
     p = sub.add_parser("refit", help="fit convergence on a learn.py checkpoint's data")
     p.add_argument("checkpoint", help="a learn.py checkpoint (learning_<env>.seed<k>.ckpt)")
     p.add_argument("--env", choices=["pendulum", "cartpole"], default="cartpole")

@@ -328,12 +328,12 @@ def test_a_refused_run_closes_its_environments(tmp_path, monkeypatch):
     """A checkpoint of another config is refused before any compute, and the plan's envs are
     closed on that path too (as on the finished, stopped and lock-refused ones)."""
     from fleet_rl.fleet import runner
-    from fleet_rl.fleet.checkpoint import config_hash
+    from fleet_rl.fleet.checkpoint import FORMAT, config_hash
 
     closed = []
     monkeypatch.setattr(runner.ExperimentPlan, "close", lambda self: closed.append(self.name))
     other = _compose("+experiment=dependent_gp", "model.inducing_jitter=1e-4")
-    torch.save({"config_hash": config_hash(other)}, tmp_path / "checkpoint.pt")
+    torch.save({"format": FORMAT, "config_hash": config_hash(other)}, tmp_path / "checkpoint.pt")
     with pytest.raises(ValueError, match="holds a run of a different configuration"):
         runner.run_experiment(_compose("+experiment=dependent_gp"), tmp_path)
     assert closed == ["dependent_gp"]

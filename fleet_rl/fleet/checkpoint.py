@@ -1,8 +1,8 @@
 """Per-episode checkpoints: what a run needs to continue exactly where it stopped.
 
 A checkpoint is one ``torch.save`` file (written atomically) holding the rows written so far, the
-current trial's data, policies' ``state_dict``\\ s, the RNG states (numpy ``Generator`` bit-generator
-state, the torch ``Generator`` and torch's global state) and, for the record, the last models'
+current trials' data, policies' ``state_dict``\\ s, the RNG states (each trial's numpy ``Generator``
+bit-generator state and torch ``Generator``) and, for the record, the last models'
 hyperparameters and every finished trial's real episodes (:func:`load_samples`). It is keyed by
 a hash of the result-relevant config: a run directory holding a different configuration's
 checkpoint is an error, not a silent mix.
@@ -31,6 +31,7 @@ __all__ = [
     "stable_hash",
     "save_state",
     "load_state",
+    "read_checkpoint",
     "episodes_to_state",
     "episodes_from_state",
     "load_samples",
@@ -39,7 +40,7 @@ __all__ = [
 ]
 
 CHECKPOINT = "checkpoint.pt"
-FORMAT = 1
+FORMAT = 2  # 2: the trials of a lockstep run (``trials=K``), each with its own RNGs
 _FIELDS = ("states", "actions", "rewards")
 
 # keys that do not change the results (how long to run, how to show progress, where the cache is)
@@ -127,9 +128,32 @@ def load_state(path: Path, expected_hash: str) -> dict | None:
     """
     if not path.exists():
         return None
-    state = torch.load(path, weights_only=True)
-    if state.get("format") != FORMAT or state.get("config_hash") != expected_hash:
+    state = read_checkpoint(path)
+    if state.get("format") != FORMAT:
+        raise ValueError(
+            f"{path} is a checkpoint of format {state.get('format')}, this version reads format {FORMAT}: "
+            f"move it away, or {OWN_DIRECTORY}"
+        )
+    if state.get("config_hash") != expected_hash:
         raise ValueError(f"{path} holds a run of a different configuration: {OWN_DIRECTORY}, or delete that directory")
+    return state
+
+
+def read_checkpoint(path: Path) -> dict:
+    """The dict in the checkpoint file ``path`` (loaded ``weights_only``).
+
+    Raises:
+        ValueError: one line naming the file, if it is truncated, corrupt or not a checkpoint.
+    """
+    try:
+        state = torch.load(path, weights_only=True)
+    except Exception as err:  # a truncated zip, a pickle that weights_only refuses, an unreadable file, ...
+        reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ValueError(
+            f"{path} cannot be read as a checkpoint ({reason[:200]}): move it away to start afresh, or {OWN_DIRECTORY}"
+        ) from None
+    if not isinstance(state, dict):
+        raise ValueError(f"{path} is not a fleet_rl checkpoint: move it away to start afresh, or {OWN_DIRECTORY}")
     return state
 
 
@@ -172,10 +196,9 @@ def load_samples(run_dir: str | Path) -> list[dict]:
 
 
 def rng_state(rng: np.random.Generator, gen: torch.Generator) -> dict:
-    return {"numpy": rng.bit_generator.state, "torch": gen.get_state(), "torch_global": torch.get_rng_state()}
+    return {"numpy": rng.bit_generator.state, "torch": gen.get_state()}
 
 
 def set_rng_state(state: dict, rng: np.random.Generator, gen: torch.Generator) -> None:
     rng.bit_generator.state = state["numpy"]
     gen.set_state(state["torch"])
-    torch.set_rng_state(state["torch_global"])

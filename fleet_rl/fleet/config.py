@@ -175,6 +175,7 @@ class Config:
     experiment: ExperimentConfig = field(default_factory=ExperimentConfig)
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
     seed: int = 0
+    trials: int = 1  # seeds seed ... seed + trials - 1, run side by side in lockstep in one process
     episodes: int = 7  # learned episodes after the random one
     horizon: int = 40  # steps per episode and planning horizon
     mass_grid: list[float] | None = None  # values of experiment.sweep_param for agent experiment.sweep_agent

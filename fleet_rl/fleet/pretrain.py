@@ -17,7 +17,6 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-import torch
 from omegaconf import DictConfig, OmegaConf
 
 from fleet_rl.fleet.agents import FleetEnv
@@ -28,11 +27,13 @@ from fleet_rl.fleet.checkpoint import (
     episodes_to_state,
     file_lock,
     load_state,
+    read_checkpoint,
     save_state,
     stable_hash,
 )
 from fleet_rl.fleet.config import DataSharing, Policies
 from fleet_rl.fleet.trial import Seeding, Trial, TrialSetup
+from fleet_rl.pilco.lockstep import lockstep_map
 from fleet_rl.pilco.loop import Episode
 
 __all__ = ["PRETRAIN_VERSION", "pretrain_key", "pretrain_agent", "fleet_samples"]
@@ -134,7 +135,7 @@ def pretrain_agent(
 
 
 def _load_entry(path: Path, key: str) -> list[Episode]:
-    entry = torch.load(path, weights_only=True)
+    entry = read_checkpoint(path)
     if entry.get("key") != key:
         raise ValueError(f"pre-training cache entry {path} does not match its key: delete it")
     return episodes_from_state(entry["episodes"])
@@ -173,6 +174,7 @@ def fleet_samples(cfg: DictConfig, fleet: FleetEnv, agents: list[int], cache_dir
 
     while len(out) < len(agents):
         pending = [a for a in agents if a not in out]
-        if not any([take(a, wait=False) for a in pending]):  # a list: every free entry is taken
+        # every free entry is taken, and their pre-trainings run side by side (lockstep)
+        if not any(lockstep_map(lambda a: take(a, wait=False), pending)):
             take(pending[0], wait=True)  # all held by other runs: wait for one
     return {a: out[a] for a in agents}

@@ -35,12 +35,14 @@ from fleet_rl.fleet.checkpoint import (
     config_hash,
     file_lock,
     load_state,
+    read_checkpoint,
     save_state,
 )
 from fleet_rl.fleet.config import EXPERIMENTS, Config, DataSharing, ModelConfig, Policies
 from fleet_rl.fleet.pretrain import fleet_samples
 from fleet_rl.fleet.results import EPISODES_CSV, write_results
 from fleet_rl.fleet.trial import Seeding, Trial, TrialSetup
+from fleet_rl.pilco.lockstep import lockstep_map
 from fleet_rl.pilco.rollout import check_compiler
 
 __all__ = ["ExperimentPlan", "build_plan", "run_experiment", "trial_setup"]
@@ -50,23 +52,30 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class ExperimentPlan:
-    """A validated experiment: its trials' fleets (one per sweep value) and who needs pre-training."""
+    """A validated experiment: its trials' fleets and who needs pre-training.
+
+    Every seed of a lockstep run (``trials``) has environments of its own, since its trial steps them
+    while the others step theirs.
+    """
 
     cfg: DictConfig
     name: str
-    base: FleetEnv  # the fleet as configured (fleet agents' pre-training uses it)
-    fleets: list[FleetEnv]  # one per trial
+    base: FleetEnv  # the fleet as configured (the first seed's fleet agents' pre-training uses it)
+    fleets: list[FleetEnv]  # the first seed's, one per sweep value
     sweep_values: list[float | None]
     fleet_agents: list[int]  # agents whose samples come from pre-training
     learners: list[int]
     cache_dir: Path | None
+    bases: dict[int, FleetEnv] = dataclasses.field(default_factory=dict)  # base fleet by seed
+    trial_fleets: dict[tuple[int, int], FleetEnv] = dataclasses.field(default_factory=dict)  # by (seed, sweep index)
 
     @property
     def sweep(self) -> bool:
         return self.sweep_values != [None]
 
     def close(self) -> None:
-        for f in {id(f): f for f in [self.base, *self.fleets]}.values():
+        every = [self.base, *self.fleets, *self.bases.values(), *self.trial_fleets.values()]
+        for f in {id(f): f for f in every}.values():
             f.close()
 
 
@@ -98,6 +107,7 @@ def build_plan(cfg: DictConfig) -> ExperimentPlan:
     if exp.name == "none":
         raise ValueError(f"no experiment chosen: add +experiment=NAME, NAME one of {', '.join(EXPERIMENTS)}")
     _need_int(cfg.seed, "seed", 0)
+    _need_int(cfg.trials, "trials", 1)
     _need_int(cfg.episodes, "episodes", 0)
     _need_int(cfg.horizon, "horizon", 1)
     _need_int(cfg.optim.iterations, "optim.iterations", 0)
@@ -140,42 +150,61 @@ def build_plan(cfg: DictConfig) -> ExperimentPlan:
     model_cfg = cfg.model
     instantiate(model_cfg, _partial_=True)(num_agents=n)
 
-    base = _make_fleet(cfg, agents, steps)
-    fleets = []
-    for v in values:
-        trial_agents = copy.deepcopy(agents)
-        if v is not None:
-            trial_agents[exp.sweep_agent][exp.sweep_param] = v
-        try:
-            fleets.append(_make_fleet(cfg, trial_agents, steps) if v is not None else base)
-        except ValueError as err:
-            raise ValueError(f"mass_grid value {v}: {err}") from None
+    def fleets_of_a_seed() -> tuple[FleetEnv, list[FleetEnv]]:
+        base = _make_fleet(cfg, agents, steps)
+        fleets = []
+        for v in values:
+            trial_agents = copy.deepcopy(agents)
+            if v is not None:
+                trial_agents[exp.sweep_agent][exp.sweep_param] = v
+            try:
+                fleets.append(_make_fleet(cfg, trial_agents, steps) if v is not None else base)
+            except ValueError as err:
+                base.close()
+                raise ValueError(f"mass_grid value {v}: {err}") from None
+        return base, fleets
+
     cache_dir = Path(cfg.cache_dir) if fleet_agents else None
-    return ExperimentPlan(cfg, exp.name, base, fleets, values, fleet_agents, learners, cache_dir)
+    base, fleets = fleets_of_a_seed()
+    plan = ExperimentPlan(cfg, exp.name, base, fleets, values, fleet_agents, learners, cache_dir)
+    for i in range(int(cfg.trials)):
+        seed = int(cfg.seed) + i
+        plan.bases[seed], seed_fleets = (base, fleets) if i == 0 else fleets_of_a_seed()
+        plan.trial_fleets.update({(seed, t): f for t, f in enumerate(seed_fleets)})
+    return plan
 
 
-def _new_state(h: str) -> dict:
-    return {
-        "format": FORMAT,
-        "config_hash": h,
-        "finished": False,
-        "trial": 0,
-        "trial_state": None,
-        "rows": [],
-        "correlation_rows": [],
-        "matrices": [],
-        "samples": [],
-    }
+def _trial_ids(plan: ExperimentPlan) -> list[tuple[int, int]]:
+    """``(seed, sweep index)`` of every trial of the run, seed-major: ``seed ... seed + trials - 1``."""
+    first = int(plan.cfg.seed)
+    return [(first + i, t) for i in range(int(plan.cfg.trials)) for t in range(len(plan.fleets))]
 
 
-def trial_setup(plan: ExperimentPlan, t: int, fixed: dict) -> TrialSetup:
-    """The :class:`~fleet_rl.fleet.trial.TrialSetup` of ``plan``'s trial ``t`` (``fixed``: fleet agents' samples)."""
+def _new_state(h: str, trials: int) -> dict:
+    slots = [
+        {"rows": [], "correlation_rows": [], "matrices": [], "state": None, "samples": None} for _ in range(trials)
+    ]
+    return {"format": FORMAT, "config_hash": h, "finished": False, "trials": slots}
+
+
+def _flatten(state: dict) -> None:
+    """The run's rows, correlation rows, matrices and samples, trial after trial (``trials`` order):
+    what the result files hold, whichever trials ran side by side."""
+    for key in ("rows", "correlation_rows", "matrices"):
+        state[key] = [r for t in state["trials"] for r in t[key]]
+    state["samples"] = [t["samples"] for t in state["trials"] if t["samples"] is not None]
+
+
+def trial_setup(plan: ExperimentPlan, t: int, fixed: dict, seed: int | None = None) -> TrialSetup:
+    """The :class:`~fleet_rl.fleet.trial.TrialSetup` of ``plan``'s sweep value ``t`` for ``seed``
+    (default ``cfg.seed``); ``fixed``: the fleet agents' samples."""
     cfg = plan.cfg
-    labels = {"experiment": plan.name, "env": plan.base.name, "seed": int(cfg.seed)}
+    seed = int(cfg.seed) if seed is None else int(seed)
+    labels = {"experiment": plan.name, "env": plan.base.name, "seed": seed}
     if plan.sweep:
         labels["mass_b"] = float(plan.sweep_values[t])
     return TrialSetup(
-        fleet=plan.fleets[t],
+        fleet=plan.trial_fleets.get((seed, t), plan.fleets[t]),
         learners=plan.learners,
         policies=Policies(cfg.experiment.policies),
         data=DataSharing(cfg.experiment.data),
@@ -183,7 +212,7 @@ def trial_setup(plan: ExperimentPlan, t: int, fixed: dict) -> TrialSetup:
         policy=cfg.policy,
         optim=cfg.optim,
         horizon=int(cfg.horizon),
-        seeding=Seeding(int(cfg.seed), 0),
+        seeding=Seeding(seed, 0),
         fixed_data=fixed,
         labels=labels,
         progress=cfg.progress,
@@ -223,7 +252,7 @@ def _started_with(cfg: DictConfig, ckpt: Path) -> str | None:
     for ridge in (*FORMER_RIDGES, ModelConfig.inducing_jitter):
         if ridge != float(cfg.model.get("inducing_jitter", 0.0)):
             flips += [{("model", "inducing_jitter"): ridge}, {**compile_flip, ("model", "inducing_jitter"): ridge}]
-    stored = torch.load(ckpt, weights_only=True).get("config_hash")
+    stored = read_checkpoint(ckpt).get("config_hash")
     for flip in flips:
         other = cfg.copy()
         for (group, key), value in flip.items():
@@ -251,11 +280,54 @@ def run_experiment(cfg: DictConfig, out_dir: str | Path) -> Path:
         plan.close()  # on every path: finished, stopped, refused or failed
 
 
+def _seed_cfg(cfg: DictConfig, seed: int) -> DictConfig:
+    out = copy.deepcopy(cfg)
+    out.seed = seed
+    return out
+
+
+def _fleet_samples(plan: ExperimentPlan, seeds: list[int]) -> dict[int, dict]:
+    """The fleet agents' samples for every seed (pre-trained side by side where not cached)."""
+    if not plan.fleet_agents:
+        return {s: {} for s in seeds}
+    got = lockstep_map(
+        lambda s: fleet_samples(_seed_cfg(plan.cfg, s), plan.bases[s], plan.fleet_agents, plan.cache_dir), seeds
+    )
+    return dict(zip(seeds, got, strict=True))
+
+
+def _record(plan: ExperimentPlan, slot: dict, trial: Trial, t: int, k: int, rows: list, matrices: list) -> None:
+    """Add episode ``k``'s rows of ``trial`` (sweep value ``t``) to its part ``slot`` of the state."""
+    cfg = plan.cfg
+    slot["rows"] += rows
+    slot["matrices"] += matrices
+    seed = trial.setup.seeding.seed
+    if plan.sweep and k > 0:
+        a, b = plan.learners[0], cfg.experiment.sweep_agent
+        r = next(r for r in rows if r["agent"] == a)
+        slot["correlation_rows"].append(
+            {
+                "seed": seed,
+                "episode": k,
+                "agent_a": a,
+                "agent_b": b,
+                "mass_b": float(plan.sweep_values[t]),
+                "correlation": r["correlation"],
+            }
+        )
+    slot["state"] = trial.snapshot()
+    if trial.next_episode > cfg.episodes:  # keep the finished trial's samples (load_samples)
+        mass = None if plan.sweep_values[t] is None else float(plan.sweep_values[t])
+        slot["samples"] = {"trial": t, "seed": seed, "mass_b": mass, "episodes": slot["state"]["data"]}
+        slot["state"] = None
+
+
 def _run_locked(cfg: DictConfig, out_dir: Path, plan: ExperimentPlan) -> Path:
     h = config_hash(cfg)
     ckpt = out_dir / CHECKPOINT
+    ids = _trial_ids(plan)
     try:
-        state = load_state(ckpt, h) or _new_state(h)
+        state = load_state(ckpt, h) or _new_state(h, len(ids))
     except ValueError:
         started = _started_with(cfg, ckpt)
         if started:
@@ -263,63 +335,59 @@ def _run_locked(cfg: DictConfig, out_dir: Path, plan: ExperimentPlan) -> Path:
             raise ValueError(message) from None
         raise
     csv_path = out_dir / EPISODES_CSV
+    _flatten(state)
     if state["finished"]:
         write_results(out_dir, state, plan.sweep)
-        log.info("%s seed=%d: already finished; results in %s", plan.name, cfg.seed, csv_path)
+        log.info("%s %s: already finished; results in %s", plan.name, _seeds_text(cfg), csv_path)
         return csv_path
     keep_freed_memory()  # glibc: reuse freed [n, n] blocks instead of faulting pages in again
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     if state["rows"]:
-        log.info("%s seed=%d: resuming after %d finished rows (%s)", plan.name, cfg.seed, len(state["rows"]), ckpt)
+        log.info("%s %s: resuming after %d finished rows (%s)", plan.name, _seeds_text(cfg), len(state["rows"]), ckpt)
 
-    fixed = {}
-    if plan.fleet_agents:
-        fixed = fleet_samples(plan.cfg, plan.base, plan.fleet_agents, plan.cache_dir)
+    fixed = _fleet_samples(plan, sorted({seed for seed, _ in ids}))
+    trials = []
+    for (seed, t), slot in zip(ids, state["trials"], strict=True):
+        trial = None
+        if slot["samples"] is None:  # not finished
+            trial = Trial(trial_setup(plan, t, fixed[seed], seed))
+            if slot["state"] is not None:
+                trial.restore(slot["state"])
+        trials.append(trial)
 
     per_trial = cfg.episodes + 1
-    done = state["trial"] * per_trial + (state["trial_state"]["next_episode"] if state["trial_state"] else 0)
+    done = sum(per_trial if tr is None else tr.next_episode for tr in trials)
     show = sys.stderr.isatty() if cfg.progress is None else bool(cfg.progress)
-    bar = tqdm(total=len(plan.fleets) * per_trial, initial=done, desc=plan.name, unit="episode", disable=not show)
+    bar = tqdm(total=len(ids) * per_trial, initial=done, desc=plan.name, unit="episode", disable=not show)
     try:
-        for t in range(state["trial"], len(plan.fleets)):
-            trial = Trial(trial_setup(plan, t, fixed))
-            if state["trial_state"] is not None:
-                trial.restore(state["trial_state"])
-            while trial.next_episode <= cfg.episodes:
-                k = trial.next_episode
-                rows, matrices = trial.step()
-                state["rows"] += rows
-                state["matrices"] += matrices
-                if plan.sweep and k > 0:
-                    a, b = plan.learners[0], cfg.experiment.sweep_agent
-                    r = next(r for r in rows if r["agent"] == a)
-                    state["correlation_rows"].append(
-                        {
-                            "seed": int(cfg.seed),
-                            "episode": k,
-                            "agent_a": a,
-                            "agent_b": b,
-                            "mass_b": float(plan.sweep_values[t]),
-                            "correlation": r["correlation"],
-                        }
-                    )
-                state["trial_state"] = trial.snapshot()
-                if trial.next_episode > cfg.episodes:  # keep the finished trial's samples (load_samples)
-                    mass = None if plan.sweep_values[t] is None else float(plan.sweep_values[t])
-                    done_trial = {"trial": t, "mass_b": mass, "episodes": state["trial_state"]["data"]}
-                    state.setdefault("samples", []).append(done_trial)
-                    state["trial"], state["trial_state"] = t + 1, None
-                    state["finished"] = t + 1 == len(plan.fleets)
-                save_state(ckpt, state)
-                write_results(out_dir, state, plan.sweep)
-                bar.update(1)
+        while True:
+            active = [i for i, tr in enumerate(trials) if tr is not None and tr.next_episode <= cfg.episodes]
+            if not active:
+                break
+            k = min(trials[i].next_episode for i in active)
+            active = [i for i in active if trials[i].next_episode == k]  # lockstep: one episode for all
+            outputs = lockstep_map(lambda i: trials[i].step(), active)
+            for i, (rows, matrices) in zip(active, outputs, strict=True):
+                _record(plan, state["trials"][i], trials[i], ids[i][1], k, rows, matrices)
+            state["finished"] = all(slot["samples"] is not None for slot in state["trials"])
+            _flatten(state)
+            save_state(ckpt, state)
+            write_results(out_dir, state, plan.sweep)
+            bar.update(len(active))
+            for i, (rows, _) in zip(active, outputs, strict=True):
+                seed, t = ids[i]
                 sweep = f" mass_b={plan.sweep_values[t]}" if plan.sweep else ""
-                log.info("%s seed=%d%s episode %d/%d: %s", plan.name, cfg.seed, sweep, k, cfg.episodes, _summary(rows))
-                if cfg.stop_after_episode is not None and k == cfg.stop_after_episode and not state["finished"]:
-                    log.info("stopping after episode %d as asked (stop_after_episode); rerun to continue", k)
-                    return csv_path
+                log.info("%s seed=%d%s episode %d/%d: %s", plan.name, seed, sweep, k, cfg.episodes, _summary(rows))
+            if cfg.stop_after_episode is not None and k == cfg.stop_after_episode and not state["finished"]:
+                log.info("stopping after episode %d as asked (stop_after_episode); rerun to continue", k)
+                return csv_path
     finally:
         bar.close()
-    log.info("%s seed=%d finished: %s", plan.name, cfg.seed, csv_path)
+    log.info("%s %s finished: %s", plan.name, _seeds_text(cfg), csv_path)
     return csv_path
+
+
+def _seeds_text(cfg: DictConfig) -> str:
+    first, k = int(cfg.seed), int(cfg.trials)
+    return f"seed={first}" if k == 1 else f"seeds {first}-{first + k - 1}"

@@ -2,9 +2,10 @@
 
 Episode 0 is random for every learner. Then, at each episode ``k >= 1``:
 
-1. for every policy: choose the samples its model sees (:mod:`fleet_rl.fleet.sharing`), fit the
-   :class:`~fleet_rl.models.DependentGP` (one fit per distinct choice) and optimise the policy
-   through the process of the agent it belongs to (``model.predictive_terms(agent)``);
+1. for every policy: choose the samples its model sees (:mod:`fleet_rl.fleet.sharing`) and fit the
+   :class:`~fleet_rl.models.DependentGP` (one fit per distinct choice); then optimise every policy
+   through the process of the agent it belongs to (``model.predictive_terms(agent)``), the
+   policies side by side in lockstep (:func:`~fleet_rl.pilco.lockstep.lockstep_map`);
 2. every learner runs its policy once in its own environment and adds the samples to its data.
 
 The seven experiments of design.md §6 are configurations of this loop (see
@@ -25,6 +26,7 @@ from fleet_rl.fleet.agents import FleetEnv
 from fleet_rl.fleet.checkpoint import episodes_from_state, episodes_to_state, rng_state, set_rng_state
 from fleet_rl.fleet.config import Coupling, DataSharing, Policies
 from fleet_rl.fleet.sharing import candidate_agents, correlation_matrix, most_similar
+from fleet_rl.pilco.lockstep import lockstep_map
 from fleet_rl.pilco.loop import Episode, run_episode, transitions
 from fleet_rl.pilco.search import optimise_with_restarts
 
@@ -37,22 +39,31 @@ class Seeding:
     """All randomness of a trial comes from ``(seed, stream)``.
 
     ``stream`` 0 is the experiment's own trial (every value of a sweep uses it, so that sweep values
-    see the same start states); ``1 + j`` is fleet agent ``j``'s pre-training.
+    see the same start states); ``1 + j`` is fleet agent ``j``'s pre-training. Every generator is
+    the trial's own (no global RNG), so trials that run side by side in one process draw exactly
+    what they draw alone.
     """
 
     seed: int
     stream: int = 0
 
     def generators(self) -> tuple[np.random.Generator, torch.Generator]:
-        """Seed torch's global RNG; return the numpy RNG of random actions and the torch RNG of policy init."""
-        torch.manual_seed(self.seed)
+        """The numpy RNG of random actions and the torch RNG of the first policies' initialisation."""
         rng = np.random.default_rng([self.seed, self.stream])
         gen = torch.Generator().manual_seed(self.seed * 1_000 + self.stream)
         return rng, gen
 
+    def restart_generator(self, episode: int, agent: int) -> torch.Generator:
+        """The torch RNG of the fresh policies that the search of ``agent``'s policy at ``episode``
+        draws (its own, so that the policies of one trial can search side by side)."""
+        return torch.Generator().manual_seed(self._derive(episode, agent, 1))
+
+    def _derive(self, *keys: int) -> int:
+        return int(np.random.SeedSequence([self.seed, self.stream, *keys]).generate_state(1)[0])
+
     def reset_seed(self, episode: int, agent: int) -> int:
         """``env.reset(seed=...)`` of ``agent`` at ``episode`` (distinct for every combination)."""
-        return int(np.random.SeedSequence([self.seed, self.stream, episode, agent]).generate_state(1)[0])
+        return self._derive(episode, agent)
 
 
 # ---------------------------------------------------------------------------- the loop
@@ -173,7 +184,8 @@ class Trial:
             )
         return cache[key]
 
-    def _plan(self, owner: int, policy, cache: dict, matrices: list) -> _Plan:
+    def _model_for(self, owner: int, cache: dict, matrices: list) -> _Plan:
+        """The model that ``owner``'s policy is optimised through (fitted now, or from ``cache``)."""
         s = self.setup
         coupling = Coupling(s.model.coupling)
         agents = candidate_agents(s.data, owner, self._available())
@@ -186,14 +198,20 @@ class Trial:
             agents = (owner, chosen)
         model, corr, dt = self._fit(agents, coupling, cache, matrices, "plan")
         fit_seconds += dt
+        return _Plan(agents, model, corr, float("nan"), fit_seconds, 0.0, chosen, chosen_corr)
+
+    def _search(self, owner: int, policy, plan: _Plan) -> _Plan:
+        """Optimise ``owner``'s ``policy`` through ``plan``'s model; the plan with its predicted return."""
+        s = self.setup
         t0 = time.perf_counter()
         spec = s.fleet.specs[owner]
-        predicted = optimise_with_restarts(
+        restarts = s.seeding.restart_generator(self.next_episode, owner)
+        plan.predicted = optimise_with_restarts(
             policy,
-            model.predictive_terms(agents.index(owner)),
+            plan.model.predictive_terms(plan.agents.index(owner)),
             spec,
             s.horizon,
-            lambda: self.make_policy(spec=spec, generator=self.gen),
+            lambda: self.make_policy(spec=spec, generator=restarts),
             s.optim.restarts,
             s.optim.plateau,
             iterations=s.optim.iterations,
@@ -203,8 +221,8 @@ class Trial:
             unit_steps=bool(s.optim.unit_steps),
             compile=bool(s.optim.compile),
         )
-        policy_seconds = time.perf_counter() - t0
-        return _Plan(agents, model, corr, predicted, fit_seconds, policy_seconds, chosen, chosen_corr)
+        plan.policy_seconds = time.perf_counter() - t0
+        return plan
 
     def _policy_index(self, agent: int) -> int:
         return self.owners.index(agent) if len(self.owners) > 1 else 0
@@ -242,7 +260,9 @@ class Trial:
         if k > 0:
             cache: dict = {}
             self.model_record = {}  # this episode's models
-            plans = [self._plan(o, p, cache, matrices) for o, p in zip(self.owners, self.policies, strict=True)]
+            models = [self._model_for(o, cache, matrices) for o in self.owners]  # fits, in order
+            jobs = list(zip(self.owners, self.policies, models, strict=True))
+            plans = lockstep_map(lambda job: self._search(*job), jobs)  # the searches side by side
         rows = []
         for a in s.learners:
             i = self._policy_index(a)
