@@ -70,6 +70,13 @@ def _chains(tmp: Path) -> dict[str, list[tuple[str, list[str]]]]:
             )
         ],
         "again": [run("again", *dep)],
+        "lockstep": [
+            run("lockstep", *dep, "trials=2"),
+            run("seed1", *dep, "seed=1"),
+            run("lockstep_killed", *dep, "trials=2", "stop_after_episode=1"),
+            run("lockstep_resumed", *dep, "trials=2", dir_name="lockstep_killed"),
+        ],
+        "sweep_lockstep": [run("sweep_lockstep", *sweep, "trials=2")],
         "sweep": [run("sweep", *sweep)],
         "sweep_killed": [
             run("sweep_killed", *sweep, "stop_after_episode=0"),
@@ -95,6 +102,9 @@ def _chains(tmp: Path) -> dict[str, list[tuple[str, list[str]]]]:
             run("bad_type", "+experiment=naive", "episodes=seven"),
             run("bad_lengthscale", "+experiment=naive", "policy.trig_lengthscale=0"),
             run("bad_method", "+experiment=naive", "optim.method=bfgs"),
+            run("bad_trials_zero", "+experiment=naive", "trials=0"),
+            run("bad_trials_negative", "+experiment=naive", "trials=-1"),
+            run("bad_trials_fraction", "+experiment=naive", "trials=1.5"),
         ],
     }
 
@@ -185,6 +195,20 @@ def test_correlation_sweep_writes_correlations(runs):
     assert sorted(_episodes(out)["mass_b"].unique()) == [1.0, 2.0]
 
 
+def test_lockstep_trials_give_every_seed_the_rows_it_gets_alone(runs):
+    """``trials=2`` runs seeds 0 and 1 side by side in one process, their rollouts batched; each
+    seed's rows are those of its run alone, bit for bit (timings aside), and a sweep's masses too."""
+    both = _episodes(_ok(runs, "lockstep"))
+    assert list(both["seed"].unique()) == [0, 1]  # trial after trial
+    for seed, alone in ((0, "dependent_gp"), (1, "seed1")):
+        a = both[both["seed"] == seed].reset_index(drop=True)
+        pd.testing.assert_frame_equal(a.drop(columns=TIMINGS), _episodes(_ok(runs, alone)).drop(columns=TIMINGS))
+    swept = _episodes(_ok(runs, "sweep_lockstep"))
+    first = swept[swept["seed"] == 0].reset_index(drop=True)
+    pd.testing.assert_frame_equal(first.drop(columns=TIMINGS), _episodes(_ok(runs, "sweep")).drop(columns=TIMINGS))
+    assert sorted(load_samples(runs[0] / "lockstep")[1]["episodes"]) == [0, 1]
+
+
 def test_same_seed_gives_identical_episodes(runs):
     a, b = _episodes(_ok(runs, "dependent_gp")), _episodes(_ok(runs, "again"))
     pd.testing.assert_frame_equal(a.drop(columns=TIMINGS), b.drop(columns=TIMINGS))
@@ -192,7 +216,12 @@ def test_same_seed_gives_identical_episodes(runs):
 
 @pytest.mark.parametrize(
     "killed, reference, episode",
-    [("sweep_killed", "sweep", 0), ("similar_killed", "most_similar", 0), ("compiled_killed", "compiled", 1)],
+    [
+        ("sweep_killed", "sweep", 0),
+        ("similar_killed", "most_similar", 0),
+        ("compiled_killed", "compiled", 1),
+        ("lockstep_killed", "lockstep", 1),
+    ],
 )
 def test_killed_run_resumes_to_the_uninterrupted_rows(runs, killed, reference, episode):
     _ok(runs, killed)
@@ -272,6 +301,23 @@ def test_a_run_directory_in_use_is_refused(tmp_path):
     assert not (out / "checkpoint.pt").exists() and not (out / "episodes.csv").exists()
 
 
+@pytest.mark.parametrize("content", [b"", b"PK\x03\x04 truncated", b"not a checkpoint at all"])
+def test_an_unreadable_checkpoint_stops_the_run_with_one_line(tmp_path, content):
+    """A truncated or corrupt checkpoint stops the run before any compute, with one line naming
+    the file and the way out; the file is left as it was."""
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "checkpoint.pt").write_bytes(content)
+    r = subprocess.run(
+        [*RUN, "+experiment=naive", *TINY, f"hydra.run.dir={out}"], cwd=tmp_path, capture_output=True, text=True
+    )
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "checkpoint.pt cannot be read as a checkpoint" in lines[0], r.stderr
+    assert "move it away" in lines[0]
+    assert (out / "checkpoint.pt").read_bytes() == content and not (out / "episodes.csv").exists()
+
+
 def test_finished_trials_keep_their_samples(runs):
     """The checkpoint keeps every finished trial's real episodes; their returns are the CSV's."""
     out = _ok(runs, "dependent_gp")
@@ -311,6 +357,9 @@ def test_finished_run_is_skipped(runs):
         ("bad_type", "'seven'"),
         ("bad_lengthscale", "policy.trig_lengthscale must be > 0, got 0"),
         ("bad_method", "'bfgs'"),
+        ("bad_trials_zero", "trials must be an integer >= 1, got 0"),
+        ("bad_trials_negative", "trials must be an integer >= 1, got -1"),
+        ("bad_trials_fraction", "'1.5'"),
     ],
 )
 def test_bad_input_exits_with_one_line(runs, name, message):

@@ -447,9 +447,10 @@ def test_learn_script_resumes_an_unfinished_seed(tmp_path, monkeypatch):
     timing = ["fit_seconds", "policy_seconds", "seed_wall"]
     whole, resumed = (pd.read_csv(tmp_path / d / "learning_pendulum.csv").drop(columns=timing) for d in last)
     assert len(whole) == 3 and whole.equals(resumed)
-    a, b = last["whole"], last["killed"]
-    assert torch.equal(a["gen"], b["gen"]) and torch.equal(a["torch_global"], b["torch_global"])
-    assert a["rng"] == b["rng"] and all(torch.equal(a["policy"][k], b["policy"][k]) for k in a["policy"])
+    a, b = last["whole"]["trial"], last["killed"]["trial"]
+    assert torch.equal(a["rng"]["torch"], b["rng"]["torch"]) and a["rng"]["numpy"] == b["rng"]["numpy"]
+    (pa,), (pb,) = a["policies"], b["policies"]
+    assert all(torch.equal(pa[k], pb[k]) for k in pa)
 
 
 @pytest.mark.parametrize("other_finishes", [True, False])

@@ -148,9 +148,15 @@ def read_checkpoint(path: Path) -> dict:
     try:
         state = torch.load(path, weights_only=True)
     except Exception as err:  # a truncated zip, a pickle that weights_only refuses, an unreadable file, ...
-        reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        text = str(err).strip()
+        if isinstance(err, EOFError):
+            reason = "empty or truncated"
+        elif text.startswith("Weights only load failed"):  # its advice (weights_only=False) is not ours to give
+            reason = "not a file that torch.load(weights_only=True) reads"
+        else:
+            reason = text.splitlines()[0][:160] if text else type(err).__name__
         raise ValueError(
-            f"{path} cannot be read as a checkpoint ({reason[:200]}): move it away to start afresh, or {OWN_DIRECTORY}"
+            f"{path} cannot be read as a checkpoint ({reason}): move it away to start afresh, or {OWN_DIRECTORY}"
         ) from None
     if not isinstance(state, dict):
         raise ValueError(f"{path} is not a fleet_rl checkpoint: move it away to start afresh, or {OWN_DIRECTORY}")
@@ -171,7 +177,8 @@ def load_samples(run_dir: str | Path) -> list[dict]:
     """The real episodes of a run directory's finished trials, in trial order.
 
     Returns:
-        One dict per finished trial that kept its samples: ``trial`` (its index in the run),
+        One dict per finished trial that kept its samples: ``trial`` (its sweep index in the run),
+        ``seed``,
         ``mass_b`` (the swept pole mass of a ``correlation_sweep`` trial, else ``None``) and
         ``episodes``, the learners' episodes by agent, episode 0 the random one:
         ``{agent: [Episode(states [H + 1, S], actions [H, U], rewards [H]), ...]}``. Trials that
@@ -184,10 +191,11 @@ def load_samples(run_dir: str | Path) -> list[dict]:
     path = Path(run_dir) / CHECKPOINT
     if not path.exists():
         raise ValueError(f"no {CHECKPOINT} in {run_dir}")
-    state = torch.load(path, weights_only=True)
+    state = read_checkpoint(path)
     return [
         {
             "trial": t["trial"],
+            "seed": t.get("seed"),
             "mass_b": t["mass_b"],
             "episodes": {int(a): episodes_from_state(e) for a, e in t["episodes"].items()},
         }

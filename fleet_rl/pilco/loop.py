@@ -1,4 +1,6 @@
-"""The single-agent PILCO loop: a random episode, then fit → optimise → run → add samples.
+"""The pieces of the PILCO loop (real episodes, GP training data, policy initialisation) and
+:func:`pilco`, target-only PILCO of one environment: a random episode, then fit → optimise → run →
+add samples, through the experiments' trial loop (:class:`fleet_rl.fleet.trial.Trial`).
 
 References:
     M. P. Deisenroth and C. E. Rasmussen. PILCO. ICML 2011, Algorithm 1.
@@ -7,17 +9,14 @@ References:
 from __future__ import annotations
 
 import logging
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
-from fleet_rl.models import DependentGP
 from fleet_rl.pilco.policy import RBFPolicy
 from fleet_rl.pilco.rollout import TaskSpec, augment_state
-from fleet_rl.pilco.search import optimise_with_restarts
 
 __all__ = ["Episode", "run_episode", "transitions", "make_policy", "pilco", "EpisodeResult"]
 
@@ -144,7 +143,11 @@ def pilco(
     resume: dict | None = None,
     on_episode: Callable[[dict], None] | None = None,
 ) -> list[EpisodeResult]:
-    """Target-only PILCO: one random episode, then ``episodes`` learned ones.
+    """Target-only PILCO of one environment: one random episode, then ``episodes`` learned ones.
+
+    A thin wrapper over the experiments' trial loop (:class:`fleet_rl.fleet.trial.Trial`, a
+    one-learner ``own`` trial, as ``+experiment=target_only`` runs it), with its seeding: the same
+    ``seed`` and settings give the rows of that experiment's trial.
 
     Args:
         restarts: when the policy search ends with an expected return below ``plateau`` (a flat
@@ -156,68 +159,74 @@ def pilco(
             start, optimiser (``"lbfgs"``, ``"minimize"``: pilco-matlab's BFGS, or ``"adam"``) and
             compiled rollout steps.
         on_episode: called after every finished episode (the random one included) with a snapshot
-            of everything the loop needs to go on (episodes, rows, policy, RNG states; picklable).
+            of everything the loop needs to go on (``trial``: the trial's state; ``results``).
         resume: such a snapshot: the loop continues after its episode, and the rows equal an
             uninterrupted run's (the same arguments are the caller's to ensure).
 
     Returns:
         ``episodes + 1`` :class:`EpisodeResult` rows with the real and predicted returns.
     """
-    rng = np.random.default_rng(seed)
-    gen = torch.Generator().manual_seed(seed)
+    from omegaconf import OmegaConf
 
-    def snapshot() -> dict:
-        return {
-            "data": list(data),
-            "results": list(results),
-            "policy": {k: v.detach().clone() for k, v in policy.state_dict().items()},
-            "rng": rng.bit_generator.state,
-            "gen": gen.get_state(),
-            "torch_global": torch.get_rng_state(),
-        }
+    from fleet_rl.fleet.agents import FleetEnv
+    from fleet_rl.fleet.config import DataSharing, Policies
+    from fleet_rl.fleet.trial import Seeding, Trial, TrialSetup
 
-    # the policy's draws come from ``gen`` only, the random episode's from ``rng`` and the env
-    def new_policy() -> RBFPolicy:
-        return make_policy(spec, num_basis, gen, squash, policy_form, trig_lengthscale, noisy_input)
-
-    policy = new_policy()
-    if resume is None:
-        data = [run_episode(env, spec, horizon, None, rng, seed)]
-        results = [EpisodeResult(0, data[0].ret, None, 0, extra={"held": data[0].held()})]
-        if on_episode is not None:
-            on_episode(snapshot())
-    else:
-        data, results = list(resume["data"]), list(resume["results"])
-        policy.load_state_dict(resume["policy"])
-        rng.bit_generator.state = resume["rng"]
-        gen.set_state(resume["gen"])
-        torch.set_rng_state(resume["torch_global"])
-    for k in range(len(results), episodes + 1):
-        x, y = transitions(data, spec)
-        t0 = time.perf_counter()
-        model = DependentGP(1, coupling="pooled", **(model_kwargs or {})).fit(
-            x, y, torch.zeros(len(x), dtype=torch.long)
+    name = getattr(getattr(env, "spec", None), "id", None) or type(env).__name__
+    model = {"_target_": "fleet_rl.models.DependentGP", **(model_kwargs or {}), "coupling": "pooled"}
+    policy = {
+        "_target_": "fleet_rl.pilco.loop.make_policy",
+        "num_basis": num_basis,
+        "squash": str(squash),
+        "form": str(policy_form),
+        "trig_lengthscale": trig_lengthscale,
+        "noisy_input": noisy_input,
+    }
+    optim = {
+        "method": str(method),
+        "iterations": iterations,
+        "lr": 0.01,
+        "restarts": restarts,
+        "plateau": plateau,
+        "unit_steps": unit_steps,
+        "compile": compile,
+    }
+    setup = TrialSetup(
+        fleet=FleetEnv(str(name), [{}], [env], [spec]),
+        learners=[0],
+        policies=Policies.shared,
+        data=DataSharing.own,
+        model=OmegaConf.create(model),
+        policy=OmegaConf.create(policy),
+        optim=OmegaConf.create(optim),
+        horizon=horizon,
+        seeding=Seeding(seed, 0),
+        progress=progress,
+    )
+    trial = Trial(setup)
+    results: list[EpisodeResult] = []
+    if resume is not None:
+        trial.restore(resume["trial"])
+        results = list(resume["results"])
+    while trial.next_episode <= episodes:
+        (row,), _ = trial.step()
+        held = trial.data[0][-1].held()
+        results.append(
+            EpisodeResult(
+                row["episode"],
+                row["return"],
+                row["predicted_return"],
+                row["n_train"],
+                row["fit_seconds"],
+                row["policy_seconds"],
+                {"held": held},
+            )
         )
-        t1 = time.perf_counter()
-        terms = model.predictive_terms(0)
-        predicted = optimise_with_restarts(
-            policy,
-            terms,
-            spec,
-            horizon,
-            new_policy,
-            restarts,
-            plateau,
-            iterations=iterations,
-            progress=progress,
-            unit_steps=unit_steps,
-            method=method,
-            compile=compile,
-        )
-        t2 = time.perf_counter()
-        data.append(run_episode(env, spec, horizon, policy, rng, seed + k))
-        results.append(EpisodeResult(k, data[-1].ret, predicted, len(x), t1 - t0, t2 - t1, {"held": data[-1].held()}))
-        log.info("episode %d: return %.2f (predicted %.2f), n=%d", k, data[-1].ret, predicted, len(x))
+        if row["episode"] > 0:
+            log.info("episode %d: return %.2f (predicted %.2f), n=%d", *(row[k] for k in _LOGGED))
         if on_episode is not None:
-            on_episode(snapshot())
+            on_episode({"trial": trial.snapshot(), "results": list(results)})
     return results
+
+
+_LOGGED = ("episode", "return", "predicted_return", "n_train")
