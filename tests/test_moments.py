@@ -223,3 +223,22 @@ def test_sparse_is_the_default_above_the_threshold():
     assert terms.inputs.shape == (30, 3) and terms.k_inv.shape == (2, 30, 30)
     mu, s, v = moment_match(terms, torch.zeros(1, 3), 0.1 * torch.eye(3)[None])
     assert torch.isfinite(mu).all() and (torch.linalg.eigvalsh(s) > 0).all()
+
+
+def test_predict_moments_reuses_its_terms_until_the_model_changes():
+    """The public one-call path keeps its prepared terms per agent; new hyperparameters, data or
+    FITC settings give the moments of the new model."""
+    m = _dependent_model()
+    mean, cov = torch.tensor([0.1, -0.2, 0.3]), 0.05 * torch.eye(3)
+
+    def fresh(agent, sparse=False):
+        return moment_match(m.predictive_terms(agent, sparse=sparse), mean[None], cov[None])[0][0]
+
+    first = m.predict_moments(mean, cov, agent=1)[0]
+    assert torch.equal(m.predict_moments(mean, cov, agent=1)[0], first) and torch.equal(first, fresh(1))
+    assert torch.equal(m.predict_moments(mean, cov, agent=2)[0], fresh(2))
+    m.set_hyperparameters(lengthscales=torch.tensor([[2.0, 1.5, 2.0], [1.8, 0.9, 1.2]]))
+    changed = m.predict_moments(mean, cov, agent=1)[0]
+    assert not torch.equal(changed, first) and torch.equal(changed, fresh(1))
+    m.num_inducing = 20
+    assert torch.equal(m.predict_moments(mean, cov, agent=1, sparse=True)[0], fresh(1, sparse=True))

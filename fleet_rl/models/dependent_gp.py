@@ -32,7 +32,7 @@ from gpytorch.kernels import RBFKernel, ScaleKernel
 from fleet_rl._checks import as_float64, finite_grads, reject_trial_point
 from fleet_rl.kernels import SphericalCoregionalizationKernel
 from fleet_rl.models.exact_mll import CholeskyError, exact_mll, robust_cholesky, se_ard
-from fleet_rl.models.moments import PredictiveTerms, moment_match
+from fleet_rl.models.moments import PredictiveTerms, moment_match, prepare
 
 __all__ = ["DependentGP", "Coupling", "Posterior"]
 
@@ -342,6 +342,7 @@ class DependentGP(torch.nn.Module):
     def _invalidate(self) -> None:
         self._posterior = None
         self._sparse = None
+        self._prepared = {}  # predict_moments' prepared terms, by (agent, sparse)
         if self._gp is not None:
             self._gp.train()  # drops GPyTorch's prediction caches
 
@@ -587,6 +588,11 @@ class DependentGP(torch.nn.Module):
         d = self.train_inputs.shape[1]
         if m.shape[-1] != d or s.shape[-2:] != (d, d) or s.shape[0] != m.shape[0]:
             raise ValueError(f"mean must be [B, {d}] and cov [B, {d}, {d}], got {tuple(m.shape)}, {tuple(s.shape)}")
-        mu, sigma, v = moment_match(self.predictive_terms(agent, sparse), m, s, observation_noise)
+        agent, sparse = self._agent_index(agent), self.uses_sparse() if sparse is None else bool(sparse)
+        key = (agent, sparse, self.num_inducing, self.inducing_seed, self.inducing_jitter)
+        cache = self.__dict__.setdefault("_prepared", {})
+        if key not in cache:  # the terms hold until the data or hyperparameters change (_invalidate)
+            cache[key] = prepare(self.predictive_terms(agent, sparse))
+        mu, sigma, v = moment_match(cache[key], m, s, observation_noise)
         cross = s @ v
         return (mu[0], sigma[0], cross[0]) if single else (mu, sigma, cross)
