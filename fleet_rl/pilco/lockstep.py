@@ -24,6 +24,7 @@ References:
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TypeVar
@@ -76,11 +77,13 @@ class LockstepStats:
 
     batches: int = 0
     problems: int = 0
+    seconds: float = 0.0  # wall time inside the batched rollouts
     sizes: dict[int, int] = field(default_factory=dict)
 
-    def record(self, b: int) -> None:
+    def record(self, b: int, seconds: float) -> None:
         self.batches += 1
         self.problems += b
+        self.seconds += seconds
         self.sizes[b] = self.sizes.get(b, 0) + 1
 
 
@@ -94,7 +97,7 @@ def _params(policy) -> list[torch.Tensor]:
 def _evaluate(requests: Sequence[Request]) -> list:
     """``(value [], grads)`` or the exception, per request (all of one :meth:`Request.key`)."""
     r0 = requests[0]
-    stats.record(len(requests))
+    t0 = time.perf_counter()
     try:
         with torch.set_grad_enabled(r0.grad):
             gps = stack_terms([r.gp for r in requests])  # stacked alone too: one memory layout for every batch
@@ -102,14 +105,17 @@ def _evaluate(requests: Sequence[Request]) -> list:
             rewards, _, _ = rollout(policies, gps, r0.spec, r0.horizon, compile=r0.compile)
             values = rewards.sum(-1)  # [B]
             if not r0.grad:
+                stats.record(len(requests), time.perf_counter() - t0)
                 return [(v, None) for v in values.detach()]
             params = [_params(r.policy) for r in requests]
             flat = [p for ps in params for p in ps]
             grads = torch.autograd.grad(-values.sum(), flat, allow_unused=True)
     except MomentMatchingError as err:
+        stats.record(len(requests), time.perf_counter() - t0)
         if len(requests) == 1:
             return [err]
         return [_evaluate([r])[0] for r in requests]  # which problem failed, and each one's own result
+    stats.record(len(requests), time.perf_counter() - t0)
     out, i = [], 0
     for v, ps in zip(values.detach(), params, strict=True):
         g = [torch.zeros_like(p) if gi is None else gi for p, gi in zip(ps, grads[i : i + len(ps)], strict=True)]

@@ -16,7 +16,7 @@ from tqdm.auto import tqdm
 
 from fleet_rl._checks import reject_trial_point
 from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms
-from fleet_rl.pilco.lockstep import Request, evaluate_returns
+from fleet_rl.pilco.lockstep import Request, evaluate_returns, lockstep_map
 from fleet_rl.pilco.minimize import EvaluationFailed, bfgs_minimize
 from fleet_rl.pilco.rollout import TaskSpec, rollout
 
@@ -202,9 +202,9 @@ def optimise_with_restarts(
     """:func:`optimise_policy`, then fresh policies while the best expected return is on a plateau.
 
     Far from the target the saturating reward is flat and its gradient vanishes, so a search can end
-    where it started. When the best expected return is below ``plateau``, up to ``restarts`` policies
-    from ``new_policy()`` are optimised as well (stopping at the first that leaves the plateau); the
-    best one is loaded into ``policy``.
+    where it started. When the best expected return is below ``plateau``, ``restarts`` policies from
+    ``new_policy()`` are optimised as well, side by side in lockstep (their rollouts batched, each
+    search with its own optimiser state); the best one is loaded into ``policy``.
 
     A starting point that cannot be rolled out at all (a :class:`MomentMatchingError` at the search's
     first evaluation: e.g. the previous episode's policy drives the state where the new GP's moments
@@ -215,7 +215,7 @@ def optimise_with_restarts(
 
     Args:
         new_policy: builds a freshly initialised policy (it draws from the caller's seeded generator).
-        restarts: the most fresh policies tried (0: plain :func:`optimise_policy`).
+        restarts: the fresh policies tried from a plateau (0: plain :func:`optimise_policy`).
         plateau: the expected return below which the search counts as stuck.
         **search: passed to :func:`optimise_policy` (``iterations``, ``method``, ``lr``, ``progress``,
             ``compile``, ...).
@@ -225,30 +225,30 @@ def optimise_with_restarts(
     """
     if restarts < 0:
         raise ValueError(f"restarts must be >= 0, got {restarts}")
-    failure, tried = None, 0
 
-    def search_from(candidate, what: str) -> float:
-        """The candidate's best value, or ``-inf`` where its start cannot be rolled out."""
-        nonlocal failure, tried
-        tried += 1
+    def search_from(candidate, what: str) -> tuple[float, MomentMatchingError | None]:
+        """The candidate's best value, or ``-inf`` and the error where its start cannot be rolled out."""
         try:
-            return optimise_policy(candidate, gp, spec, horizon, **search)
+            return optimise_policy(candidate, gp, spec, horizon, **search), None
         except MomentMatchingError as err:
             if restarts == 0:
                 raise
-            failure = err
             log.warning("%s cannot be rolled out (%s)", what, err)
-            return -float("inf")
+            return -float("inf"), err
 
-    best = search_from(policy, "the search's starting policy")
-    for _ in range(restarts):
-        if best >= plateau:
-            break
-        candidate = new_policy()
-        value = search_from(candidate, "a fresh policy")
-        if value > best:
-            policy.load_state_dict(candidate.state_dict())
-            best = value
+    best, failure = search_from(policy, "the search's starting policy")
+    tried = 1
+    if restarts and best < plateau:
+        # every fresh policy is drawn first (in order), then all are searched side by side, their
+        # rollouts batched (lockstep_map); the best is kept (the first of equals)
+        candidates = [new_policy() for _ in range(restarts)]
+        outcomes = lockstep_map(lambda c: search_from(c, "a fresh policy"), candidates)
+        tried += len(candidates)
+        for candidate, (value, err) in zip(candidates, outcomes, strict=True):
+            failure = err or failure
+            if value > best:
+                policy.load_state_dict(candidate.state_dict())
+                best = value
     if best == -float("inf"):
         raise type(failure)(f"none of the {tried} policies tried could be rolled out; the last: {failure}") from failure
     return best
