@@ -244,7 +244,7 @@ def test_a_start_that_cannot_be_rolled_out_hands_over_to_fresh_policies():
 
     with pytest.raises(RolloutError, match="rollout step 0"):
         optimise_with_restarts(broken(), gp, spec, 6, broken, restarts=0, **kw)
-    # one fresh policy takes over (plateau=-1: no further restarts); the result is its search's
+    # the fresh policies take over, searched side by side; the result is the best of their searches
     gen = torch.Generator().manual_seed(5)
     made = []
 
@@ -254,8 +254,9 @@ def test_a_start_that_cannot_be_rolled_out_hands_over_to_fresh_policies():
 
     pol = broken()
     best = optimise_with_restarts(pol, gp, spec, 6, fresh, restarts=2, plateau=-1.0, **kw)
-    alone = optimise_policy(RBFPolicy(3, 1, u_max=2.5, generator=torch.Generator().manual_seed(5)), gp, spec, 6, **kw)
-    assert len(made) == 1 and best == alone and math.isfinite(best)
+    again = torch.Generator().manual_seed(5)
+    alone = [optimise_policy(RBFPolicy(3, 1, u_max=2.5, generator=again), gp, spec, 6, **kw) for _ in range(2)]
+    assert len(made) == 2 and best == max(alone) and math.isfinite(best)
     with torch.no_grad():
         assert abs(expected_return(pol, gp, spec, 6).item() - best) < 1e-12
     # every policy broken: one error that says how many were tried
