@@ -237,12 +237,14 @@ def bench_moments(args) -> None:
 def bench_batch(args) -> None:
     """Cost per batch element of a pendulum rollout (forward+backward) with ``B`` start distributions.
 
-    The pendulum's GP (2 outputs, 4 inputs) and one RBF policy; ``B = 1`` against ``B = args.batch``.
-    A ratio above 1 is what batching lockstep trials (seeds, agents) into one rollout could gain.
+    The pendulum's GP (2 outputs, 4 inputs) and one RBF policy; ``B = 1`` against ``B = args.batch``
+    start distributions, and ``B = args.batch`` independent problems (each its own GP and policy, as
+    lockstep trials batch them: :func:`~fleet_rl.models.moments.stack_terms`,
+    :class:`~fleet_rl.pilco.policy.PolicyBatch`). Ends with the process's peak resident memory.
     """
     from fleet_rl._malloc import keep_freed_memory
-    from fleet_rl.models.moments import prepare
-    from fleet_rl.pilco.policy import RBFPolicy
+    from fleet_rl.models.moments import prepare, stack_terms
+    from fleet_rl.pilco.policy import PolicyBatch, RBFPolicy
     from fleet_rl.pilco.rollout import TaskSpec, rollout
 
     keep_freed_memory()
@@ -265,10 +267,22 @@ def bench_batch(args) -> None:
                 r.sum().backward()
 
             per[b] = _timed(fwd_bwd, args.repeats) / b
+        gps = stack_terms([_synthetic_gp(2, n, d, e).predictive_terms(0, sparse=False) for _ in range(args.batch)])
+        policies = PolicyBatch([RBFPolicy(len(spec.policy_inputs), 1, spec.u_max, 10, generator=g) for _ in gps.inputs])
+
+        def problems_fwd_bwd(policies=policies, gps=gps):
+            for p in policies.policies:
+                p.zero_grad()
+            r, _, _ = rollout(policies, gps, spec, args.horizon)
+            r.sum().backward()
+
+        per_problem = _timed(problems_fwd_bwd, args.repeats) / args.batch
         print(
             f"  n={n:4d}: B=1 {per[1] * 1e3:7.1f} ms per rollout; B={args.batch} {per[args.batch] * 1e3:7.1f} ms "
-            f"per element: {per[1] / per[args.batch]:.1f}x less per element"
+            f"per element: {per[1] / per[args.batch]:.1f}x less per element; {args.batch} problems "
+            f"{per_problem * 1e3:7.1f} ms per problem: {per[1] / per_problem:.1f}x less"
         )
+    print(f"  peak resident memory of the process: {_peak_rss_mb():.0f} MB")
 
 
 def bench_refit(args) -> None:

@@ -77,6 +77,9 @@ def _chains(tmp: Path) -> dict[str, list[tuple[str, list[str]]]]:
             run("lockstep_resumed", *dep, "trials=2", dir_name="lockstep_killed"),
         ],
         "sweep_lockstep": [run("sweep_lockstep", *sweep, "trials=2")],
+        "cartpole_lockstep": [  # two seeds' pre-training (4 fleet agents each) side by side, own cache
+            run("all_agents_lockstep", "+experiment=all_agents", *TINY, *PRETRAIN, "trials=2", f"{cache}_lockstep")
+        ],
         "sweep": [run("sweep", *sweep)],
         "sweep_killed": [
             run("sweep_killed", *sweep, "stop_after_episode=0"),
@@ -203,6 +206,10 @@ def test_lockstep_trials_give_every_seed_the_rows_it_gets_alone(runs):
     for seed, alone in ((0, "dependent_gp"), (1, "seed1")):
         a = both[both["seed"] == seed].reset_index(drop=True)
         pd.testing.assert_frame_equal(a.drop(columns=TIMINGS), _episodes(_ok(runs, alone)).drop(columns=TIMINGS))
+    every = _episodes(_ok(runs, "all_agents_lockstep"))
+    first = every[every["seed"] == 0].reset_index(drop=True)
+    pd.testing.assert_frame_equal(first.drop(columns=TIMINGS), _episodes(_ok(runs, "all_agents")).drop(columns=TIMINGS))
+    assert len(list((runs[0] / "cache_lockstep").glob("pretrain-cartpole-agent*-seed1-*.pt"))) == 4
     swept = _episodes(_ok(runs, "sweep_lockstep"))
     first = swept[swept["seed"] == 0].reset_index(drop=True)
     pd.testing.assert_frame_equal(first.drop(columns=TIMINGS), _episodes(_ok(runs, "sweep")).drop(columns=TIMINGS))
