@@ -485,19 +485,19 @@ def test_concurrent_runs_split_the_pretraining_and_wait_for_the_rest(tmp_path, m
     worker = threading.Thread(target=lambda: got.update(pretrain.fleet_samples(cfg, fleet, [1, 2, 3], tmp_path)))
     worker.start()
     deadline = time.monotonic() + 30
-    while computed != [1, 3] and time.monotonic() < deadline:
+    while sorted(computed) != [1, 3] and time.monotonic() < deadline:  # computed side by side, any order
         time.sleep(0.01)
     time.sleep(0.1)
-    assert computed == [1, 3] and worker.is_alive() and not got  # agents 1 and 3 done; waiting for 2
+    assert sorted(computed) == [1, 3] and worker.is_alive() and not got  # agents 1 and 3 done; waiting for 2
     if other_finishes:
         save_state(held, {"key": "2" * 64, "params": {}, "episodes": episodes_to_state([episode(7)]), "rows": []})
     other_run.close()  # releases the lock, as the other run's exit would
     worker.join(30)
     assert not worker.is_alive() and list(got) == [1, 2, 3]
     if other_finishes:  # agent 2 came from the other run's entry
-        assert computed == [1, 3] and float(got[2][0].states[0, 0]) == 7.0
+        assert sorted(computed) == [1, 3] and float(got[2][0].states[0, 0]) == 7.0
     else:  # taken over
-        assert computed == [1, 3, 2] and float(got[2][0].states[0, 0]) == 2.0
+        assert sorted(computed[:2]) == [1, 3] and computed[2:] == [2] and float(got[2][0].states[0, 0]) == 2.0
 
 
 def test_pretraining_killed_mid_way_continues_from_its_last_episode(tmp_path, monkeypatch):
