@@ -109,6 +109,7 @@ class _Plan:
     policy_seconds: float
     chosen: int | None = None  # most_similar: the agent shared with
     chosen_corr: float | None = None
+    terms: object = None  # the owner's predictive terms (computed before the searches run side by side)
 
 
 class Trial:
@@ -198,7 +199,8 @@ class Trial:
             agents = (owner, chosen)
         model, corr, dt = self._fit(agents, coupling, cache, matrices, "plan")
         fit_seconds += dt
-        return _Plan(agents, model, corr, float("nan"), fit_seconds, 0.0, chosen, chosen_corr)
+        terms = model.predictive_terms(agents.index(owner))  # here: the model's caches fill in one thread
+        return _Plan(agents, model, corr, float("nan"), fit_seconds, 0.0, chosen, chosen_corr, terms)
 
     def _search(self, owner: int, policy, plan: _Plan) -> _Plan:
         """Optimise ``owner``'s ``policy`` through ``plan``'s model; the plan with its predicted return."""
@@ -208,7 +210,7 @@ class Trial:
         restarts = s.seeding.restart_generator(self.next_episode, owner)
         plan.predicted = optimise_with_restarts(
             policy,
-            plan.model.predictive_terms(plan.agents.index(owner)),
+            plan.terms,
             spec,
             s.horizon,
             lambda: self.make_policy(spec=spec, generator=restarts),

@@ -21,6 +21,7 @@ References:
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 from typing import Literal
 
@@ -38,6 +39,12 @@ __all__ = ["DependentGP", "Coupling", "Posterior"]
 
 Coupling = Literal["dependent", "pooled", "independent"]
 COUPLINGS = ("dependent", "pooled", "independent")
+
+
+# GPyTorch's settings are process-wide flags that each ``with`` block sets and restores: models
+# used from several threads at once (lockstep trials) take turns inside them, so that no thread's
+# block restores a flag while another's computation relies on it
+_GPYTORCH_SETTINGS = threading.RLock()
 
 
 @dataclass(frozen=True)
@@ -350,7 +357,7 @@ class DependentGP(torch.nn.Module):
     def _kernel_matrix(self) -> torch.Tensor:
         """``[E, n, n]`` noise-free training kernel matrices."""
         gp = self._require_data()
-        with gpytorch.settings.lazily_evaluate_kernels(False):
+        with _GPYTORCH_SETTINGS, gpytorch.settings.lazily_evaluate_kernels(False):
             return gp.covar_module(gp.train_inputs[0]).to_dense()
 
     def _cholesky(self, k: torch.Tensor) -> torch.Tensor:
@@ -465,7 +472,12 @@ class DependentGP(torch.nn.Module):
         gp.eval()
         e = self.num_outputs
         means, variances = [], []
-        with torch.no_grad(), gpytorch.settings.fast_pred_var(False), gpytorch.settings.max_cholesky_size(10**6):
+        with (
+            _GPYTORCH_SETTINGS,
+            torch.no_grad(),
+            gpytorch.settings.fast_pred_var(False),
+            gpytorch.settings.max_cholesky_size(10**6),
+        ):
             # chunks keep GPyTorch's test-test covariance small
             for xc, ac in zip(x.split(self.predict_chunk), a.split(self.predict_chunk), strict=True):
                 out = gp(self._stack(xc, ac, e))
