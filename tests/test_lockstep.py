@@ -115,3 +115,20 @@ def test_lockstep_map_reraises_the_first_error_after_all_calls_end():
     with pytest.raises(KeyError, match="first"):
         lockstep_map(fn, [0, 1, 2])
     assert sorted(done) == [1, 2]
+
+
+@pytest.mark.skipif(not torch.backends.mkl.is_available(), reason="the strict mode is MKL's")
+def test_importing_fleet_rl_before_computing_selects_mkls_strict_mode():
+    """The bit-for-bit promise rests on MKL's AUTO,STRICT mode, which fleet_rl selects at import;
+    a process that computed with torch before importing fleet_rl cannot get it, and is told so."""
+    import os
+    import subprocess
+    import sys
+
+    from fleet_rl._blas import strict_blas
+
+    assert strict_blas()  # this process imported fleet_rl (conftest) before computing
+    late = "import torch; torch.ones(3, 3) @ torch.ones(3, 3); import fleet_rl._blas as b; print(b.strict_blas())"
+    env = {k: v for k, v in os.environ.items() if k != "MKL_CBWR"}  # fleet_rl set it for child processes
+    out = subprocess.run([sys.executable, "-c", late], capture_output=True, text=True, env=env, check=True)
+    assert out.stdout.strip() == "False"
