@@ -25,12 +25,14 @@ from __future__ import annotations
 
 import threading
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TypeVar
 
 import torch
 
+from fleet_rl._blas import strict_blas
 from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms, stack_terms
 from fleet_rl.pilco.policy import PolicyBatch
 from fleet_rl.pilco.rollout import RolloutError, TaskSpec, rollout
@@ -97,6 +99,8 @@ def _params(policy) -> list[torch.Tensor]:
 def _evaluate(requests: Sequence[Request]) -> list:
     """``(value [], grads)`` or the exception, per request (all of one :meth:`Request.key`)."""
     r0 = requests[0]
+    if len(requests) > 1:
+        _warn_unless_strict()
     t0 = time.perf_counter()
     try:
         with torch.set_grad_enabled(r0.grad):
@@ -123,6 +127,22 @@ def _evaluate(requests: Sequence[Request]) -> list:
         finite = all(bool(torch.isfinite(x).all()) for x in g)
         out.append((v, g) if finite else RolloutError("non-finite policy gradient"))
     return out
+
+
+def _warn_unless_strict() -> None:
+    """Warn once if MKL computes in its default mode, where batched results can differ in the last bits."""
+    if _warned or not torch.backends.mkl.is_available() or strict_blas():
+        return
+    _warned.append(True)
+    warnings.warn(
+        "MKL is not in its AUTO,STRICT mode (torch computed before fleet_rl was imported, or MKL_CBWR says "
+        "otherwise): lockstep results may differ from single runs in the last bits; import fleet_rl first",
+        RuntimeWarning,
+        stacklevel=3,
+    )
+
+
+_warned: list[bool] = []
 
 
 class _Coordinator:
