@@ -430,7 +430,8 @@ def _search_problem(overrides: list[str], episode: int = 1):
     finally:
         trial_module.optimise_with_restarts = original
         plan.close()
-    return captured[0]
+    # the first policy's problem (a trial's policies search side by side, so they are captured in any order)
+    return next(c for c in captured if c[0] is trial.policies[0])
 
 
 def _search_problem_in_worker(overrides: list[str], threads: int):
