@@ -184,6 +184,8 @@ def _load_checkpoint(path: Path, settings: dict) -> tuple[dict | None, float]:
     state = torch.load(path, weights_only=False)
     if state.pop("settings") != settings:
         raise SystemExit(f"{path} was written with other settings; delete it or use another --out")
+    if "trial" not in state:
+        raise SystemExit(f"{path} was written by an older version of this script; move it away or use another --out")
     log.info("%s: resuming after episode %d", path, len(state["results"]) - 1)
     return state, float(state.pop("wall"))
 
