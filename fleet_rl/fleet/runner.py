@@ -204,7 +204,7 @@ def trial_setup(plan: ExperimentPlan, t: int, fixed: dict, seed: int | None = No
     if plan.sweep:
         labels["mass_b"] = float(plan.sweep_values[t])
     return TrialSetup(
-        fleet=plan.trial_fleets.get((seed, t), plan.fleets[t]),
+        fleet=plan.trial_fleets[(seed, t)],
         learners=plan.learners,
         policies=Policies(cfg.experiment.policies),
         data=DataSharing(cfg.experiment.data),

@@ -101,6 +101,7 @@ def _evaluate(requests: Sequence[Request]) -> list:
     r0 = requests[0]
     if len(requests) > 1:
         _warn_unless_strict()
+    params = [_params(r.policy) for r in requests]
     t0 = time.perf_counter()
     try:
         with torch.set_grad_enabled(r0.grad):
@@ -108,18 +109,17 @@ def _evaluate(requests: Sequence[Request]) -> list:
             policies = PolicyBatch([r.policy for r in requests])
             rewards, _, _ = rollout(policies, gps, r0.spec, r0.horizon, compile=r0.compile)
             values = rewards.sum(-1)  # [B]
-            if not r0.grad:
-                stats.record(len(requests), time.perf_counter() - t0)
-                return [(v, None) for v in values.detach()]
-            params = [_params(r.policy) for r in requests]
-            flat = [p for ps in params for p in ps]
-            grads = torch.autograd.grad(-values.sum(), flat, allow_unused=True)
+            if r0.grad:
+                flat = [p for ps in params for p in ps]
+                grads = torch.autograd.grad(-values.sum(), flat, allow_unused=True)
     except MomentMatchingError as err:
-        stats.record(len(requests), time.perf_counter() - t0)
         if len(requests) == 1:
             return [err]
         return [_evaluate([r])[0] for r in requests]  # which problem failed, and each one's own result
-    stats.record(len(requests), time.perf_counter() - t0)
+    finally:
+        stats.record(len(requests), time.perf_counter() - t0)
+    if not r0.grad:
+        return [(v, None) for v in values.detach()]
     out, i = [], 0
     for v, ps in zip(values.detach(), params, strict=True):
         g = [torch.zeros_like(p) if gi is None else gi for p, gi in zip(ps, grads[i : i + len(ps)], strict=True)]
