@@ -242,6 +242,7 @@ def bench_batch(args) -> None:
     lockstep trials batch them: :func:`~fleet_rl.models.moments.stack_terms`,
     :class:`~fleet_rl.pilco.policy.PolicyBatch`). Ends with the process's peak resident memory.
     """
+    import fleet_rl.models.moments as mm
     from fleet_rl._malloc import keep_freed_memory
     from fleet_rl.models.moments import prepare, stack_terms
     from fleet_rl.pilco.policy import PolicyBatch, RBFPolicy
@@ -276,12 +277,29 @@ def bench_batch(args) -> None:
             r, _, _ = rollout(policies, gps, spec, args.horizon)
             r.sum().backward()
 
-        per_problem = _timed(problems_fwd_bwd, args.repeats) / args.batch
+        # each Q block bound in turn, round after round (this machine's speed drifts): best per bound
+        bounds = args.q_chunk or [mm.Q_CHUNK_ELEMENTS]
+        default, best = mm.Q_CHUNK_ELEMENTS, {}
+        try:
+            for _ in range(args.repeats if len(bounds) > 1 else 1):
+                for q in bounds:
+                    mm.Q_CHUNK_ELEMENTS = q
+                    t = _timed(problems_fwd_bwd, 1 if len(bounds) > 1 else args.repeats) / args.batch
+                    best[q] = min(best.get(q, float("inf")), t)
+        finally:
+            mm.Q_CHUNK_ELEMENTS = default
+        per_problem = best[bounds[0]]
         print(
             f"  n={n:4d}: B=1 {per[1] * 1e3:7.1f} ms per rollout; B={args.batch} {per[args.batch] * 1e3:7.1f} ms "
             f"per element: {per[1] / per[args.batch]:.1f}x less per element; {args.batch} problems "
             f"{per_problem * 1e3:7.1f} ms per problem: {per[1] / per_problem:.1f}x less"
+            + (f" (Q blocks of <= {bounds[0]} elements)" if len(bounds) > 1 else "")
         )
+        for q in bounds[1:]:
+            print(
+                f"          {args.batch} problems with Q blocks of <= {q} elements: {best[q] * 1e3:7.1f} ms per "
+                f"problem ({best[q] / per_problem:.2f}x the first bound's)"
+            )
     print(f"  peak resident memory of the process: {_peak_rss_mb():.0f} MB")
 
 
@@ -755,6 +773,13 @@ def main(argv=None) -> None:
     p.add_argument("--horizon", type=int, default=40)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument(
+        "--q-chunk",
+        type=int,
+        nargs="+",
+        default=None,
+        help="bounds on Q's block size (moments.Q_CHUNK_ELEMENTS) to time the problems with, interleaved",
+    )
     p.set_defaults(func=bench_batch)
     p = sub.add_parser("trial", help="target-only PILCO trials: lockstep (trials=K) against one run per seed")
     p.add_argument("--env", choices=sorted(_TRIAL_PRESETS), default="pendulum")

@@ -114,6 +114,14 @@ def _pair_contraction_inputs(seed: int, b: int, p: int, n: int, d: int, e: int):
     return args, torch.randn(1, e, n, n, generator=g, dtype=torch.float64)
 
 
+def _contract_with_grads(args, k_inv):
+    """``[bqb, tr, grads of args...]`` of :class:`_PairContraction` under a fixed scalar loss."""
+    leaves = [x.clone().requires_grad_() for x in args]
+    bqb, tr = _PairContraction.apply(*leaves, k_inv)
+    (bqb.sin().sum() + tr.cos().sum()).backward()
+    return [bqb, tr] + [x.grad for x in leaves]
+
+
 def test_pair_contraction_chunked_equals_whole(monkeypatch):
     """Forming Q a pair at a time (large n) gives the same values and gradients as all at once."""
     import fleet_rl.models.moments as mm
@@ -121,17 +129,27 @@ def test_pair_contraction_chunked_equals_whole(monkeypatch):
     b, p, n = 2, 6, 7
     args, k_inv = _pair_contraction_inputs(1, b, p, n, d=3, e=3)
 
-    def run():
-        leaves = [x.clone().requires_grad_() for x in args]
-        bqb, tr = mm._PairContraction.apply(*leaves, k_inv)
-        (bqb.sin().sum() + tr.cos().sum()).backward()
-        return [bqb, tr] + [x.grad for x in leaves]
+    whole = _contract_with_grads(args, k_inv)
+    monkeypatch.setattr(mm, "Q_CHUNK_ELEMENTS", 2 * n * n)  # per problem, blocks of two pairs, one mixed
+    assert mm._pair_chunks(b, p, n) == [(i, i + 1, s, s + 2) for i in range(b) for s in (0, 2, 4)]
+    for x, y in zip(whole, _contract_with_grads(args, k_inv), strict=True):
+        assert torch.equal(x, y)  # per-matrix products: the blocks change no bits
 
-    whole = run()
-    monkeypatch.setattr(mm, "Q_CHUNK_ELEMENTS", 2 * b * n * n)  # chunks of two pairs, one mixed
-    assert len(mm._pair_chunks(b, p, n)) == 3
-    for x, y in zip(whole, run(), strict=True):
-        torch.testing.assert_close(x, y, rtol=1e-12, atol=1e-12)
+
+def test_pair_contraction_blocks_of_problems_equal_all_at_once(monkeypatch):
+    """Blocks of whole problems (small n) give each problem the bits it gets in one block."""
+    import fleet_rl.models.moments as mm
+
+    b, p, n = 5, 3, 6
+    args, k_inv = _pair_contraction_inputs(3, b, p, n, d=2, e=2)
+    k_inv = k_inv.expand(b, -1, -1, -1).contiguous()
+    per = [x.expand(b, *x.shape[1:]).contiguous() if x.shape[0] == 1 else x for x in args]
+
+    whole = _contract_with_grads(per, k_inv)
+    monkeypatch.setattr(mm, "Q_CHUNK_ELEMENTS", 2 * p * n * n)
+    assert mm._pair_chunks(b, p, n) == [(0, 2, 0, p), (2, 4, 0, p), (4, 5, 0, p)]
+    for x, y in zip(whole, _contract_with_grads(per, k_inv), strict=True):
+        assert torch.equal(x, y)
 
 
 def test_pair_contraction_without_gradient_gives_the_same_values():

@@ -111,26 +111,38 @@ def _second_of_pairs(x: torch.Tensor, pb: torch.Tensor) -> torch.Tensor:
     return _cat([x] + [x[:, i + 1 :] for i in range(e - 1)], 1)
 
 
-# Q of more than this many elements are formed in chunks of output pairs of about this many
-# elements, which bounds the memory (Q is never kept for the backward pass)
-Q_CHUNK_ELEMENTS = 2_000_000
+# Q is formed in blocks of (problems, output pairs) of at most this many elements (at least one
+# matrix), so that a block stays in the CPU's cache while it is read four times; Q is never kept
+# for the backward pass, so this also bounds the memory
+# (``scripts/bench.py batch --q-chunk 200000 2000000`` times the rollouts with either bound)
+Q_CHUNK_ELEMENTS = 200_000
+# under torch.compile: the larger bound of a pair-halving schedule (see _pair_chunks)
+Q_COMPILED_CHUNK_ELEMENTS = 2_000_000
 
 
-def _pair_chunks(b: int, p: int, n: int) -> list[tuple[int, int]]:
-    """Ranges of pairs ``[start, stop)`` whose ``Q`` hold at most ``Q_CHUNK_ELEMENTS`` (at least one pair).
+def _pair_chunks(b: int, p: int, n: int) -> list[tuple[int, int, int, int]]:
+    """Blocks ``(b0, b1, s0, s1)`` of problems ``[b0, b1)`` and pairs ``[s0, s1)`` covering ``[b, p]``.
 
-    Under :func:`torch.compile` the chunks are all pairs if they fit, else halves, quarters, ...
-    down to one pair: the chunk size depends on ``n`` only through comparisons with
-    ``Q_CHUNK_ELEMENTS``, so that a compiled rollout keeps one graph over a range of ``n``
+    Eagerly, each block's ``Q`` holds at most ``Q_CHUNK_ELEMENTS`` (at least one matrix): whole
+    problems (all pairs) while one problem's fit, else one problem's pairs a few at a time. Every
+    block's products are per-matrix BLAS calls, so the blocks change no bits.
+
+    Under :func:`torch.compile` the blocks keep every problem and are all pairs if they fit, else
+    halves, quarters, ... down to one pair: the block depends on ``n`` only through comparisons with
+    ``Q_COMPILED_CHUNK_ELEMENTS``, so that a compiled rollout keeps one graph over a range of ``n``
     instead of one per ``n`` (at most one more each time ``n`` crosses a halving threshold).
     """
     if torch.compiler.is_compiling():
         step = p
-        while step > 1 and b * step * n * n > Q_CHUNK_ELEMENTS:
+        while step > 1 and b * step * n * n > Q_COMPILED_CHUNK_ELEMENTS:
             step = (step + 1) // 2
-    else:
-        step = max(1, Q_CHUNK_ELEMENTS // max(1, b * n * n))
-    return [(s, min(p, s + step)) for s in range(0, p, step)]
+        return [(0, b, s, min(p, s + step)) for s in range(0, p, step)]
+    per_problem = p * n * n
+    if per_problem <= Q_CHUNK_ELEMENTS:
+        rows = max(1, Q_CHUNK_ELEMENTS // per_problem)
+        return [(r, min(b, r + rows), 0, p) for r in range(0, b, rows)]
+    step = max(1, Q_CHUNK_ELEMENTS // (n * n))
+    return [(r, r + 1, s, min(p, s + step)) for r in range(b) for s in range(0, p, step)]
 
 
 class _PairContraction(torch.autograd.Function):
@@ -140,7 +152,8 @@ class _PairContraction(torch.autograd.Function):
     (the first ``E`` pairs are the diagonal ones) or ``None``, with ``B'`` either ``B`` (one GP per
     input distribution) or 1 (one GP for all). Returns ``[B, P]`` and ``[B, E]``.
 
-    ``Q`` is formed a chunk of pairs at a time (:func:`_pair_chunks`), which bounds the memory.
+    ``Q`` is formed a block of problems and pairs at a time (:func:`_pair_chunks`), which keeps it
+    in cache and bounds the memory.
     When a gradient is wanted, the forward pass also forms the four thin products that the whole
     backward pass needs, while each ``Q`` (and ``H = K^{-1} ∘ Q`` of a diagonal pair) is at hand:
     with ``G = Q ∘ (g wa wb^T + g_tr K^{-1})`` the gradient of the exponent,
@@ -178,38 +191,42 @@ class _PairContraction(torch.autograd.Function):
         if len(ctx.needs_input_grad) > 6 and ctx.needs_input_grad[6]:
             raise ValueError("_PairContraction: gradients with respect to k_inv are not supported; detach it")
         grad = grad_enabled and any(ctx.needs_input_grad[:6])
-        rows, cols, h_rows, h_cols, tr = [], [], [], [], []  # per chunk, in pair order
-        for s0, s1 in _pair_chunks(b, p, n):
-            sl = slice(s0, s1)
-            whole = (s0, s1) == (0, p)
-            u_c, v_c, a_c, b_c = (u, v, a, bm) if whole else (u[:, sl], v[:, sl], a[:, sl], bm[:, sl])
-            wa_c, wb_c = (wa, wb) if whole else (wa[:, sl], wb[:, sl])
+        shared = wa.shape[0] == 1 and b > 1  # one GP's terms for every problem
+        rows, cols, h_rows, h_cols, tr = [], [], [], [], []  # per block, in (problem, pair) order
+        for b0, b1, s0, s1 in _pair_chunks(b, p, n):
+            g0, g1 = (0, 1) if shared else (b0, b1)
+            whole = (b0, b1, s0, s1) == (0, b, 0, p)
+            u_c, v_c, a_c, b_c = (u, v, a, bm) if whole else (x[b0:b1, s0:s1] for x in (u, v, a, bm))
+            wa_c, wb_c = (wa, wb) if whole else (wa[g0:g1, s0:s1], wb[g0:g1, s0:s1])
             q = _PairContraction._q(u_c, v_c, a_c, b_c)
-            k = min(s1, e) - s0  # the chunk's diagonal pairs come first
+            k = max(0, min(s1, e) - s0)  # the block's diagonal pairs come first
+            kin = None if k == 0 else k_inv[g0:g1, s0 : s0 + k]
             if not grad:
                 rows.append(_matvec(q, wb_c).unsqueeze(-1))
                 if k > 0:  # one dot product each, no [n, n] temporary
-                    tr.append(_dots(q[:, :k], k_inv[:, s0 : s0 + k]))
+                    tr.append(_dots(q[:, :k], kin))
                 continue
             ones = torch.ones_like(u_c).unsqueeze(-1)
-            b1, a1 = torch.cat([b_c, ones], -1), torch.cat([a_c, ones], -1)  # [B, c, n, D + 1]: [B, 1], [A, 1]
-            rows.append(torch.matmul(q, wb_c.unsqueeze(-1) * b1))  # Q [w_b ∘ B, w_b]
+            b1_, a1_ = torch.cat([b_c, ones], -1), torch.cat([a_c, ones], -1)  # [B, c, n, D + 1]: [B, 1], [A, 1]
+            xb, xa = wb_c.unsqueeze(-1) * b1_, wa_c.unsqueeze(-1) * a1_
+            rows.append(torch.matmul(q, xb))  # Q [w_b ∘ B, w_b]
             # Q^T X as (X^T Q)^T: row-major reads of Q
-            cols.append(torch.matmul((wa_c.unsqueeze(-1) * a1).mT, q).mT)  # Q^T [w_a ∘ A, w_a]
+            cols.append(torch.matmul(xa.mT, q).mT)  # Q^T [w_a ∘ A, w_a]
             if k > 0:
-                hq = q[:, :k].mul_(k_inv[:, s0 : s0 + k])  # H = K^{-1} ∘ Q, in place: Q's diagonal pairs are done
-                hr = torch.matmul(hq, b1[:, :k])  # [B, k, n, D + 1]
+                hq = q[:, :k].mul_(kin)  # H = K^{-1} ∘ Q, in place: Q's diagonal pairs are done
+                hr = torch.matmul(hq, b1_[:, :k])  # [B, k, n, D + 1]
                 h_rows.append(hr)
-                h_cols.append(torch.matmul(a1[:, :k].mT, hq).mT)
+                h_cols.append(torch.matmul(a1_[:, :k].mT, hq).mT)
                 tr.append(hr[..., -1].sum(-1))  # sum(H) = 1^T (H 1)
-        rows = _cat(rows, 1)  # [B, P, n, D + 1] (without a gradient: [B, P, n, 1]); last column Q w_b
+        blocks = _pair_chunks(b, p, n)
+        rows = _assemble(rows, blocks)  # [B, P, n, D + 1] (without a gradient: [B, P, n, 1]); last column Q w_b
         qwb = rows[..., -1]
-        tr = _cat(tr, 1) if tr else u.new_zeros(b, 0)
+        tr = _assemble(tr, blocks, e) if tr else u.new_zeros(b, 0)
         bqb = (wa * qwb).sum(-1)
         if grad:
-            cols = _cat(cols, 1)
-            h_rows = _cat(h_rows, 1) if h_rows else None
-            h_cols = _cat(h_cols, 1) if h_cols else None
+            cols = _assemble(cols, blocks)
+            h_rows = _assemble(h_rows, blocks, e) if h_rows else None
+            h_cols = _assemble(h_cols, blocks, e) if h_cols else None
             ctx.save_for_backward(wa, wb, rows, cols, h_rows, h_cols)
         return bqb, tr
 
@@ -271,6 +288,22 @@ def _dots(q: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
 
 def _cat(parts: list[torch.Tensor], dim: int) -> torch.Tensor:
     return parts[0] if len(parts) == 1 else torch.cat(parts, dim)
+
+
+def _assemble(parts: list[torch.Tensor], blocks: list[tuple[int, int, int, int]], pairs: int | None = None):
+    """Join per-block results ``[b1 - b0, s1 - s0, ...]`` (:func:`_pair_chunks`) into ``[B, P, ...]``.
+
+    ``pairs``: only the first ``pairs`` pairs have results (the diagonal ones); blocks without any
+    are skipped in ``parts``.
+    """
+    if len(parts) == 1:
+        return parts[0]
+    per_row: dict[int, list[torch.Tensor]] = {}
+    it = iter(parts)
+    for b0, _, s0, _ in blocks:
+        if pairs is None or s0 < pairs:
+            per_row.setdefault(b0, []).append(next(it))
+    return _cat([_cat(row, 1) for row in per_row.values()], 0)
 
 
 @dataclass
