@@ -77,3 +77,40 @@ def test_compiled_policy_search_follows_the_eager_one():
         params.append(torch.cat([p.detach().reshape(-1) for p in pol.parameters()]))
     assert values[1] == pytest.approx(values[0], rel=1e-9)
     torch.testing.assert_close(params[1], params[0], rtol=1e-7, atol=1e-9)
+
+
+def test_compiled_rollout_gives_a_problem_the_same_bits_in_any_batch_and_alone():
+    """The batch size is dynamic in the one compiled graph, and a single problem runs padded to
+    two, so a problem's value and gradients do not depend on the batch (as eagerly; one thread)."""
+    from torch._dynamo.utils import counters
+
+    from fleet_rl.models.moments import stack_terms
+    from fleet_rl.pilco.policy import PolicyBatch
+
+    gps = [_gp(n=21, seed=10 + i) for i in range(3)]
+    policies = [_policy(20 + i) for i in range(3)]
+
+    def run(idx):
+        batch = [policies[i] for i in idx]
+        for p in batch:
+            p.zero_grad()
+        policy = batch[0] if len(idx) == 1 else PolicyBatch(batch)
+        terms = gps[idx[0]] if len(idx) == 1 else stack_terms([gps[i] for i in idx])
+        r, _, _ = rollout(policy, terms, SPEC, 6, compile=True)
+        r.sum().backward()
+        return {i: [r[j].detach()] + [p.grad.clone() for p in policies[i].parameters()] for j, i in enumerate(idx)}
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        results = [run([0, 1, 2])]
+        graphs = counters["stats"]["unique_graphs"]
+        results += [run([2, 0]), run([1]), run([0]), run([2])]
+    finally:
+        torch.set_num_threads(threads)
+    assert counters["stats"]["unique_graphs"] == graphs  # one graph for every batch size
+    for i in range(3):
+        got = [res[i] for res in results if i in res]
+        assert len(got) >= 2
+        for other in got[1:]:
+            assert all(torch.equal(x, y) for x, y in zip(got[0], other, strict=True))

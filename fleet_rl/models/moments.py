@@ -116,7 +116,7 @@ def _second_of_pairs(x: torch.Tensor, pb: torch.Tensor) -> torch.Tensor:
 # for the backward pass, so this also bounds the memory
 # (``scripts/bench.py batch --q-chunk 200000 2000000`` times the rollouts with either bound)
 Q_CHUNK_ELEMENTS = 200_000
-# under torch.compile: the larger bound of a pair-halving schedule (see _pair_chunks)
+# under torch.compile: the bound per problem of a pair-halving schedule (see _pair_chunks)
 Q_COMPILED_CHUNK_ELEMENTS = 2_000_000
 
 
@@ -127,14 +127,15 @@ def _pair_chunks(b: int, p: int, n: int) -> list[tuple[int, int, int, int]]:
     problems (all pairs) while one problem's fit, else one problem's pairs a few at a time. Every
     block's products are per-matrix BLAS calls, so the blocks change no bits.
 
-    Under :func:`torch.compile` the blocks keep every problem and are all pairs if they fit, else
-    halves, quarters, ... down to one pair: the block depends on ``n`` only through comparisons with
-    ``Q_COMPILED_CHUNK_ELEMENTS``, so that a compiled rollout keeps one graph over a range of ``n``
-    instead of one per ``n`` (at most one more each time ``n`` crosses a halving threshold).
+    Under :func:`torch.compile` the blocks keep every problem and are all pairs if one problem's
+    fit in ``Q_COMPILED_CHUNK_ELEMENTS``, else halves, quarters, ... down to one pair: the block
+    depends on neither ``B`` nor ``n`` except through comparisons of ``n`` with that bound, so that
+    a compiled rollout keeps one graph over every batch size and a range of ``n`` (at most one more
+    each time ``n`` crosses a halving threshold).
     """
     if torch.compiler.is_compiling():
         step = p
-        while step > 1 and b * step * n * n > Q_COMPILED_CHUNK_ELEMENTS:
+        while step > 1 and step * n * n > Q_COMPILED_CHUNK_ELEMENTS:
             step = (step + 1) // 2
         return [(0, b, s, min(p, s + step)) for s in range(0, p, step)]
     per_problem = p * n * n
@@ -367,6 +368,47 @@ def stack_terms(terms: list[PredictiveTerms]) -> PredictiveTerms:
             raise ValueError(f"stack_terms: {f} must have one unbatched shape, got {sorted(shapes)}")
         fields[f] = torch.stack(values)
     return PredictiveTerms(**fields)
+
+
+def _prepared_fields(prep: _Prepared) -> list[torch.Tensor]:
+    """The tensors of ``prep`` with a leading problem dimension ``B'``."""
+    t_ = prep.terms
+    out = [getattr(t_, f) for f in _FIELDS]
+    out += [prep.weights, prep.inv_ls, prep.il2, prep.beta_a, prep.beta_b, prep.sf2_pair, prep.prior]
+    return [x for x in out if x is not None]
+
+
+def repeat_prepared(prep: _Prepared, times: int) -> _Prepared:
+    """``prep`` (``B' = 1``) as ``times`` identical problems (``B' = times``), in new memory.
+
+    Gradients of the copies flow back to the one set of terms.
+    """
+    if prep.batch != 1:
+        raise ValueError(f"repeat_prepared needs the terms of one GP, got {prep.batch}")
+
+    def rep(x):
+        return None if x is None else torch.cat([x] * times)
+
+    terms = PredictiveTerms(**{f: rep(getattr(prep.terms, f)) for f in _FIELDS})
+    return _Prepared(
+        terms,
+        prep.pa,
+        prep.pb,
+        rep(prep.weights),
+        rep(prep.inv_ls),
+        rep(prep.il2),
+        rep(prep.beta_a),
+        rep(prep.beta_b),
+        rep(prep.sf2_pair),
+        prep.scatter,
+        rep(prep.prior),
+    )
+
+
+def mark_batch_dynamic(prep: _Prepared) -> None:
+    """Mark the problem dimension ``B'`` of ``prep``'s tensors as dynamic for :func:`torch.compile`."""
+    for x in _prepared_fields(prep):
+        torch._dynamo.mark_dynamic(x, 0)
 
 
 def prepare(terms: PredictiveTerms) -> _Prepared:

@@ -24,7 +24,16 @@ from dataclasses import dataclass, field
 import torch
 import torch.utils.checkpoint
 
-from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms, check_info, moment_match_ex, prepare
+from fleet_rl.models.moments import (
+    MomentMatchingError,
+    PredictiveTerms,
+    check_info,
+    mark_batch_dynamic,
+    moment_match_ex,
+    prepare,
+    repeat_prepared,
+)
+from fleet_rl.pilco.policy import PolicyBatch
 from fleet_rl.pilco.reward import DEFAULT_WIDTH, REWARD_FORMS, expected_saturating_reward, upright_state
 from fleet_rl.pilco.transforms import trig_moments
 
@@ -286,6 +295,11 @@ def check_compiler() -> None:
         ) from None
 
 
+def _terms_of(prep) -> list[torch.Tensor]:
+    t_ = prep.terms
+    return [x for x in (t_.inputs, t_.beta, t_.lengthscales, t_.signal_var) if x is not None]
+
+
 def _mark_points_dynamic(gp) -> None:
     """Mark the GP-point dimension ``n`` of a prepared GP's tensors as dynamic for :func:`torch.compile`."""
     t_ = gp.terms
@@ -329,7 +343,10 @@ def rollout(
         compile: run the steps whose state carries gradients (``t >= 1`` when the policy's
             parameters require them) through :func:`compiled_advance` (:func:`torch.compile`):
             the same formulas with the step's few hundred small operations fused into a few
-            kernels, forward and backward. The first such call in a process compiles (about
+            kernels, forward and backward. The batch size is a dynamic size of the one compiled
+            graph, and a single problem runs as the first of two copies, so
+            that, as eagerly, a problem gets the same bits in any batch and alone. The first such
+            call in a process compiles (about
             30-90 s); the results agree with the eager step to rounding, not bit for bit: about
             1e-15 relative for a well-conditioned GP, but where the prior variance cancels against
             the trace term (a fitted pendulum GP with ``σ_f² ≈ 1.7e3``) both carry about 1e-7
@@ -349,7 +366,14 @@ def rollout(
     problems = max(gp.batch, pol_prep.batch)
     mean = (spec.start_mean if start_mean is None else start_mean).reshape(-1, spec.state_dim)
     cov = (spec.start_cov if start_cov is None else start_cov).reshape(-1, spec.state_dim, spec.state_dim)
-    if start_mean is None and problems > 1:  # the spec's start distribution for every problem
+    compiled = compile and torch.is_grad_enabled() and any(p.requires_grad for p in _terms_of(pol_prep))
+    padded = compiled and problems == 1 and mean.shape[0] == 1
+    if compiled and not isinstance(policy, PolicyBatch):  # one type of policy object in the one graph
+        policy = PolicyBatch([policy])
+    if padded:  # one problem runs as the first of two, so that every batch size shares one graph
+        gp, pol_prep, problems = repeat_prepared(gp, 2), repeat_prepared(pol_prep, 2), 2
+        mean, cov = torch.cat([mean, mean]), torch.cat([cov, cov])
+    if mean.shape[0] == 1 and problems > 1:  # the spec's start distribution for every problem
         mean, cov = mean.expand(problems, -1).contiguous(), cov.expand(problems, -1, -1).contiguous()
     if {gp.batch, pol_prep.batch} - {1, mean.shape[0]}:
         raise ValueError(
@@ -357,8 +381,14 @@ def rollout(
             "(each must be 1 or the number of start distributions)"
         )
     input_noise = _policy_input_noise(policy, gp, spec)
-    if compile:
+    if compiled:
         _mark_points_dynamic(gp)
+        if problems > 1:
+            for prep in (gp, pol_prep):
+                if prep.batch > 1:
+                    mark_batch_dynamic(prep)
+            if input_noise is not None and input_noise.shape[0] > 1:
+                torch._dynamo.mark_dynamic(input_noise, 0)
     if recompute is None:
         recompute = gp.terms.inputs.shape[1] >= RECOMPUTE_N
     means, covs, rewards = [mean], [cov], []
@@ -366,7 +396,12 @@ def rollout(
         args = (policy, gp, pol_prep, spec, input_noise, mean, cov, t > 0)  # no reward of the start state
         # compiled only where the state carries gradients (t >= 1 of a policy-gradient rollout):
         # one graph per process, not also one for the start state and one without autograd
-        advance = compiled_advance() if compile and mean.requires_grad and torch.is_grad_enabled() else _advance
+        advance = _advance
+        if compiled and mean.requires_grad:
+            advance = compiled_advance()
+            if problems > 1:
+                torch._dynamo.mark_dynamic(mean, 0)
+                torch._dynamo.mark_dynamic(cov, 0)
         if recompute and torch.is_grad_enabled():
             r, next_mean, next_cov, pol_info, gp_info = torch.utils.checkpoint.checkpoint(
                 advance, *args, use_reentrant=False
@@ -385,6 +420,8 @@ def rollout(
         covs.append(cov)
     rewards.append(_expected_reward(spec, _augment(spec, mean, cov)))
     rewards, means, covs = torch.stack(rewards, -1), torch.stack(means, 1), torch.stack(covs, 1)
+    if padded:
+        rewards, means, covs = rewards[:1], means[:1], covs[:1]
     # a NaN propagates forward, so one check at the end finds it; then name the first bad step
     if not (torch.isfinite(rewards).all() and torch.isfinite(covs).all() and torch.isfinite(means).all()):
         for k in range(1, horizon + 1):
