@@ -7,6 +7,7 @@ defaults:
   - model: dependent
   - policy: rbf
   - optim: lbfgs
+  - scenario: ${env}   # the environment's settings where the paper is silent (cart-pole: pilco-matlab's)
   - _self_
 
 seed: 0

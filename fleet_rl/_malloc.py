@@ -10,7 +10,7 @@ reason; this is the simplest form of it, with glibc's own ``mallopt``. ``scripts
 reports both settings. In two runs the peak memory at ``n = 1600`` stayed under 1 GB with it (976
 and 721 MB; 980 and 1421 MB without); the speed difference was within the machine's noise.
 
-It is called by the entry points (the experiment runner, ``scripts/learn.py``, the benchmark);
+It is called by the entry points (the experiment runner, the benchmark);
 importing the package changes nothing. ``FLEET_RL_MALLOC=default`` in the environment turns it off.
 """
 

@@ -4,7 +4,6 @@ python scripts/bench.py fit        # dependent-GP fit: 5 agents, 4 outputs, 1,50
 python scripts/bench.py moments    # moment matching and rollouts, n in {100, 400, 1600}, vs TorchRL
 python scripts/bench.py batch      # pendulum rollouts: one start distribution against a batch of 10
 python scripts/bench.py trial      # target-only PILCO, 10 seeds: one lockstep process against 10 runs
-python scripts/bench.py refit CKPT # fit convergence: a learn.py checkpoint's data fitted with 100, 300, 1000 iterations
 python scripts/bench.py search     # policy search, eager against compiled, from perturbed starts of one search problem
 python scripts/bench.py precision  # rounding error of one search problem's expected return (threads, compile, order)
 python scripts/bench.py ridge RUN_DIR ...  # plain FITC against FITC with the ridge on a run's checkpointed problem
@@ -301,33 +300,6 @@ def bench_batch(args) -> None:
                 f"problem ({best[q] / per_problem:.2f}x the first bound's)"
             )
     print(f"  peak resident memory of the process: {_peak_rss_mb():.0f} MB")
-
-
-def bench_refit(args) -> None:
-    """Fit the dynamics GP of a ``learn.py`` checkpoint's episodes with several iteration caps.
-
-    Prints the penalised negative log marginal likelihood per sample that each cap reaches (the
-    objective of :meth:`DependentGP.fit`), for the first ``k`` episodes and for all of them.
-    """
-    from fleet_rl.pilco.loop import transitions
-    from fleet_rl.pilco.rollout import TaskSpec
-
-    torch.set_num_threads(args.threads)
-    state = torch.load(args.checkpoint, weights_only=False)
-    spec = getattr(TaskSpec, args.env)()  # only its angle and GP-input indices are used
-    episodes = state["data"]
-    for k in sorted({min(args.first, len(episodes)), len(episodes)}):
-        x, y = transitions(episodes[:k], spec)
-        line = []
-        for it in args.iterations:
-            t0 = time.perf_counter()
-            model = DependentGP(1, coupling="pooled", fit_iterations=it).fit(
-                x, y, torch.zeros(len(x), dtype=torch.long)
-            )
-            with torch.no_grad():
-                loss = (-model.marginal_log_likelihood() + model.penalty()).item() / len(x)
-            line.append(f"{it} iterations: {loss:.4f} ({time.perf_counter() - t0:.1f} s)")
-        print(f"  {k} episodes, n={len(x)}: " + "; ".join(line))
 
 
 def bench_ridge(args) -> None:
@@ -663,9 +635,9 @@ _OVERRIDES_HELP = (
 )
 
 
-# target-only PILCO in pilco-matlab's scenarios: the pendulum as scripts/learn.py ran it against
+# target-only PILCO in pilco-matlab's scenarios: the pendulum as it was run against
 # pilco-matlab (pseudo-input policy of 20 bases, L-BFGS, 75 iterations, 3 restarts), the cart-pole
-# as the cart-pole experiments run it (conf/scenario/pilco_cartpole.yaml)
+# as the cart-pole experiments run it (conf/scenario/cartpole.yaml)
 _TRIAL_PRESETS = {
     "pendulum": [
         "+experiment=target_only",
@@ -791,13 +763,6 @@ def main(argv=None) -> None:
     p.add_argument("--out", default=None, help="keep the run directories here (default: a temporary directory)")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="more overrides for both")
     p.set_defaults(func=bench_trial)
-    p = sub.add_parser("refit", help="fit convergence on a learn.py checkpoint's data")
-    p.add_argument("checkpoint", help="a learn.py checkpoint (learning_<env>.seed<k>.ckpt)")
-    p.add_argument("--env", choices=["pendulum", "cartpole"], default="cartpole")
-    p.add_argument("--iterations", type=int, nargs="+", default=[100, 300, 1000])
-    p.add_argument("--first", type=int, default=4, help="also fit the first this many episodes alone")
-    p.add_argument("--threads", type=int, default=1)
-    p.set_defaults(func=bench_refit)
     p = sub.add_parser("search", help="policy search outcomes: eager against compiled rollouts")
     p.add_argument("--experiment", default="dependent_gp")
     p.add_argument("--seed", type=int, default=0)

@@ -263,31 +263,6 @@ def test_model_config_defaults_are_the_models(group):
             assert yaml[f.name] == f.default == signature[f.name].default, f.name
 
 
-def test_keys_added_at_their_old_behaviour_keep_the_config_hash():
-    """Run directories written before ``policy.form``, ``optim.unit_steps``, ``policy.trig_lengthscale``
-    or ``policy.noisy_input`` existed still resume."""
-    from omegaconf import OmegaConf
-
-    from fleet_rl.fleet.checkpoint import config_hash
-
-    old = OmegaConf.create({"seed": 0, "policy": {"num_basis": 10, "squash": "sin"}})
-    new = OmegaConf.merge(old, {"policy": {"form": "weights"}})
-    assert config_hash(new) == config_hash(old)
-    assert config_hash(OmegaConf.merge(old, {"policy": {"form": "pseudo"}})) != config_hash(old)
-    old = OmegaConf.merge(old, {"optim": {"iterations": 75}})
-    assert config_hash(OmegaConf.merge(old, {"optim": {"unit_steps": False}})) == config_hash(old)
-    assert config_hash(OmegaConf.merge(old, {"optim": {"unit_steps": True}})) != config_hash(old)
-    same = {"policy": {"trig_lengthscale": 1.0, "noisy_input": False}}
-    assert config_hash(OmegaConf.merge(old, same)) == config_hash(old)
-    assert config_hash(OmegaConf.merge(old, {"policy": {"trig_lengthscale": 0.7}})) != config_hash(old)
-    assert config_hash(OmegaConf.merge(old, {"policy": {"noisy_input": True}})) != config_hash(old)
-    assert config_hash(OmegaConf.merge(old, {"optim": {"compile": False}})) == config_hash(old)
-    assert config_hash(OmegaConf.merge(old, {"optim": {"compile": True}})) != config_hash(old)
-    old = OmegaConf.merge(old, {"model": {"num_inducing": 300}})  # plain FITC before the ridge existed
-    assert config_hash(OmegaConf.merge(old, {"model": {"inducing_jitter": 0.0}})) == config_hash(old)
-    assert config_hash(OmegaConf.merge(old, {"model": {"inducing_jitter": 1e-6}})) != config_hash(old)
-
-
 def test_suggested_overrides_give_the_value_back():
     """The override that the "pass ... to continue it" error names parses to the stored value."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -299,29 +274,6 @@ def test_suggested_overrides_give_the_value_back():
         (override,) = parser.parse_overrides([_override("model", "inducing_jitter", value)])
         parsed = override.value()
         assert parsed == value and isinstance(parsed, bool) == isinstance(value, bool), (value, parsed)
-
-
-@pytest.mark.parametrize(
-    "started, now, named",
-    [
-        ("1e-6", "1e-8", "model.inducing_jitter=1e-06"),
-        ("0", "1e-8", "model.inducing_jitter=0"),
-        ("1e-8", "1e-6", "model.inducing_jitter=1e-08"),  # today's default, resumed with another
-        ("1e-8", "1e-4", "model.inducing_jitter=1e-08"),
-        ("1e-4", "1e-8", None),  # a ridge no committed run used: the plain mismatch error
-    ],
-)
-def test_started_with_names_the_ridge_a_run_was_started_with(tmp_path, started, now, named):
-    from fleet_rl.fleet.checkpoint import config_hash
-    from fleet_rl.fleet.runner import _started_with
-
-    ckpt = tmp_path / "checkpoint.pt"
-
-    def cfg(ridge):
-        return _compose("+experiment=dependent_gp", f"model.inducing_jitter={ridge}")
-
-    torch.save({"config_hash": config_hash(cfg(started))}, ckpt)
-    assert _started_with(cfg(now), ckpt) == named
 
 
 def test_a_refused_run_closes_its_environments(tmp_path, monkeypatch):
@@ -338,119 +290,6 @@ def test_a_refused_run_closes_its_environments(tmp_path, monkeypatch):
         runner.run_experiment(_compose("+experiment=dependent_gp"), tmp_path)
     assert closed == ["dependent_gp"]
     assert not (tmp_path / "episodes.csv").exists()
-
-
-def test_drop_added_defaults_takes_group_and_top_level_keys():
-    from fleet_rl.fleet.checkpoint import drop_added_defaults
-
-    added = {("optim", "compile"): False, "method": "lbfgs", ("model", "absent"): None}
-    c = {"optim": {"compile": False, "iterations": 3}, "method": "lbfgs", "model": {"jitter": 1e-6}}
-    assert drop_added_defaults(c, added) == {"optim": {"iterations": 3}, "model": {"jitter": 1e-6}}
-    c = {"optim": {"compile": True}, "method": "adam", "model": 1}  # other values stay; a non-dict group too
-    assert drop_added_defaults(dict(c), added) == c
-
-
-def test_compile_key_at_false_keeps_the_pretraining_cache_key():
-    """The committed pre-training cache entries were written before ``optim.compile`` existed."""
-    from omegaconf import OmegaConf
-
-    from fleet_rl.fleet.pretrain import pretrain_key
-    from fleet_rl.fleet.runner import build_plan
-
-    keys = {}
-    for value in ("false", "true"):
-        cfg = _compose("+experiment=all_agents", "seed=0", "cache_dir=cache", f"optim.compile={value}")
-        base = build_plan(cfg).base
-        keys[value] = pretrain_key(cfg, base, 1)
-        before = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True, enum_to_str=True))
-        del before.optim["compile"]  # the config as it was before the key existed
-        keys["before"] = pretrain_key(before, base, 1)
-    assert keys["false"] == keys["before"] != keys["true"]
-
-
-def test_inducing_jitter_enters_the_pretraining_key_only_where_fitc_is_used():
-    """The paper's cart-pole pre-training (at most 7 x 40 = 280 samples) never reaches FITC's 300."""
-    from omegaconf import OmegaConf
-
-    from fleet_rl.fleet.pretrain import pretrain_key
-    from fleet_rl.fleet.runner import build_plan
-
-    def key(*overrides):
-        cfg = _compose("+experiment=all_agents", "seed=0", "cache_dir=cache", *overrides)
-        return pretrain_key(cfg, build_plan(cfg).base, 1)
-
-    assert key("model.inducing_jitter=0") == key() == key("model.inducing_jitter=1e-4")
-    fitc = "model.sparse_threshold=100"
-    assert key(fitc, "model.inducing_jitter=0") != key(fitc) != key(fitc, "model.inducing_jitter=1e-4")
-    # plain FITC (0) keeps the keys of entries written before the key existed
-    cfg = _compose("+experiment=all_agents", "seed=0", "cache_dir=cache", fitc)
-    before = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True, enum_to_str=True))
-    del before.model["inducing_jitter"]
-    assert pretrain_key(before, build_plan(cfg).base, 1) == key(fitc, "model.inducing_jitter=0")
-
-
-def test_learn_script_keeps_rows_of_other_processes(tmp_path):
-    """scripts/learn.py re-reads its CSV before adding a seed, so runs over disjoint seeds can share --out."""
-    learn = _learn_script()
-    path = tmp_path / "learning_pendulum.csv"
-    rows = lambda seed: pd.DataFrame({"seed": [seed, seed], "episode": [0, 1], "ret": [0.5 * seed, seed]})  # noqa: E731
-    learn._save_seed(path, rows(3), 3)  # process A
-    learn._save_seed(path, rows(1), 1)  # process B, which read the file before A wrote
-    table = learn._save_seed(path, rows(3).assign(ret=9.0), 3)  # A reruns its seed: replaced, not duplicated
-    on_disk = pd.read_csv(path)
-    assert on_disk.equals(table.reset_index(drop=True))
-    assert on_disk[["seed", "episode"]].values.tolist() == [[1, 0], [1, 1], [3, 0], [3, 1]]
-    assert (on_disk[on_disk.seed == 3]["ret"] == 9.0).all()
-
-
-def _learn_script():
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("learn_script", Path(__file__).parents[1] / "scripts" / "learn.py")
-    learn = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(learn)
-    return learn
-
-
-def test_learn_script_resumes_an_unfinished_seed(tmp_path, monkeypatch):
-    """A seed killed after its first learned episode continues from its checkpoint to the same rows
-    and the same final state (policy and RNG streams)."""
-    learn = _learn_script()
-    # a fresh policy after every search (plateau inf), so the resumed run needs the restored RNG too
-    flags = ["--seeds", "0", "--episodes", "2", "--restarts", "1", "--plateau", "inf"]
-    argv = lambda out, it="2": ["pendulum", *flags, "--iterations", it, "--out", str(out)]  # noqa: E731
-    real, last = learn.pilco, {}
-
-    def recorded(*args, on_episode, kill_after=None, **kwargs):
-        def hook(snapshot):
-            on_episode(snapshot)
-            last[out_dir] = snapshot
-            if len(snapshot["results"]) - 1 == kill_after:
-                raise KeyboardInterrupt
-
-        return real(*args, on_episode=hook, **kwargs)
-
-    monkeypatch.setattr(learn, "pilco", recorded)
-    out_dir = "whole"
-    learn.main(argv(tmp_path / out_dir))
-    out_dir = "killed"
-    monkeypatch.setattr(learn, "pilco", lambda *a, **kw: recorded(*a, kill_after=1, **kw))
-    with pytest.raises(KeyboardInterrupt):
-        learn.main(argv(tmp_path / out_dir))
-    ckpt = tmp_path / "killed" / "learning_pendulum.seed0.ckpt"
-    assert ckpt.exists() and not (tmp_path / "killed" / "learning_pendulum.csv").exists()
-    monkeypatch.setattr(learn, "pilco", recorded)
-    with pytest.raises(SystemExit, match="other settings"):
-        learn.main(argv(tmp_path / out_dir, it="3"))
-    learn.main(argv(tmp_path / out_dir))
-    assert not ckpt.exists()
-    timing = ["fit_seconds", "policy_seconds", "seed_wall"]
-    whole, resumed = (pd.read_csv(tmp_path / d / "learning_pendulum.csv").drop(columns=timing) for d in last)
-    assert len(whole) == 3 and whole.equals(resumed)
-    a, b = last["whole"]["trial"], last["killed"]["trial"]
-    assert torch.equal(a["rng"]["torch"], b["rng"]["torch"]) and a["rng"]["numpy"] == b["rng"]["numpy"]
-    (pa,), (pb,) = a["policies"], b["policies"]
-    assert all(torch.equal(pa[k], pb[k]) for k in pa)
 
 
 @pytest.mark.parametrize("other_finishes", [True, False])
@@ -612,3 +451,15 @@ def test_compare_sweeps_pairs_the_common_seeds(tmp_path):
         script + ["--b", str(tmp_path / "b.csv"), "--experiment", "naive"], capture_output=True, text=True
     )
     assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "holds no 'naive' runs" in r.stderr
+
+
+@pytest.mark.parametrize("override", ["optim.compile=true", "model.inducing_jitter=1e-4", "policy.form=pseudo"])
+def test_every_result_relevant_key_enters_the_pretraining_key(override):
+    from fleet_rl.fleet.pretrain import pretrain_key
+    from fleet_rl.fleet.runner import build_plan
+
+    def key(*overrides):
+        cfg = _compose("+experiment=all_agents", "seed=0", "cache_dir=cache", *overrides)
+        return pretrain_key(cfg, build_plan(cfg).base, 1)
+
+    assert key(override) != key()

@@ -2,7 +2,6 @@
 # Figure 3 "All Agents": one pooled process over the target's and all four fleet agents' samples
 # (the fleet agents' samples come from their own cached target-only PILCO runs)
 defaults:
-  - /scenario: pilco_cartpole   # pilco-matlab's settings where the paper is silent
   - override /env: cartpole
   - override /model: pooled
 

@@ -2,7 +2,6 @@
 # Figure 3 "Dependent GPs": at each episode a dependent GP over all five agents finds the fleet
 # agent most correlated with the target; the target then learns from its samples plus that agent's
 defaults:
-  - /scenario: pilco_cartpole   # pilco-matlab's settings where the paper is silent
   - override /env: cartpole
   - override /model: dependent
 

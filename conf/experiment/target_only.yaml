@@ -1,7 +1,6 @@
 # @package _global_
 # Figure 3 "Target Only": the cart-pole target learns alone (its own samples only)
 defaults:
-  - /scenario: pilco_cartpole   # pilco-matlab's settings where the paper is silent
   - override /env: cartpole
   - override /model: independent
 

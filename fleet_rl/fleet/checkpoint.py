@@ -27,7 +27,6 @@ from fleet_rl.pilco.loop import Episode
 __all__ = [
     "CHECKPOINT",
     "config_hash",
-    "drop_added_defaults",
     "stable_hash",
     "save_state",
     "load_state",
@@ -40,22 +39,11 @@ __all__ = [
 ]
 
 CHECKPOINT = "checkpoint.pt"
-FORMAT = 2  # 2: the trials of a lockstep run (``trials=K``), each with its own RNGs
+FORMAT = 3  # 3: the trials of a lockstep run (``trials=K``), each with its own RNGs; the code versions
 _FIELDS = ("states", "actions", "rewards")
 
 # keys that do not change the results (how long to run, how to show progress, where the cache is)
 _NOT_RESULTS = ("stop_after_episode", "progress", "cache_dir")
-
-# keys added after runs were committed, at the value that reproduces the earlier behaviour: at that
-# value they are left out of the hash, so that the earlier run directories still resume
-_ADDED_DEFAULTS = {
-    ("policy", "form"): "weights",
-    ("optim", "unit_steps"): False,
-    ("policy", "trig_lengthscale"): 1.0,
-    ("policy", "noisy_input"): False,
-    ("optim", "compile"): False,
-    ("model", "inducing_jitter"): 0.0,
-}
 
 
 def stable_hash(obj) -> str:
@@ -69,22 +57,7 @@ def config_hash(cfg: DictConfig) -> str:
     for k in _NOT_RESULTS:
         c.pop(k, None)
     c = OmegaConf.to_container(OmegaConf.create(c), resolve=True)
-    return stable_hash({"format": FORMAT, "config": drop_added_defaults(c, _ADDED_DEFAULTS)})
-
-
-def drop_added_defaults(c: dict, added: dict[tuple[str, ...] | str, object]) -> dict:
-    """``c`` (a config as a dict) without the keys of ``added`` that hold the value given there
-    (in place; returned), so that a hash of it does not change when such a key is introduced at
-    the value that reproduces the earlier behaviour. A key of ``added`` is a path into ``c``:
-    ``(group, key)``, or a top-level ``key``."""
-    for path, value in added.items():
-        *groups, key = (path,) if isinstance(path, str) else path
-        node = c
-        for group in groups:
-            node = node.get(group) if isinstance(node, dict) else None
-        if isinstance(node, dict) and key in node and node[key] == value:
-            del node[key]
-    return c
+    return stable_hash({"format": FORMAT, "config": c})
 
 
 def save_state(path: Path, state: dict) -> None:

@@ -22,7 +22,6 @@ from omegaconf import DictConfig, OmegaConf
 from fleet_rl.fleet.agents import FleetEnv
 from fleet_rl.fleet.checkpoint import (
     FORMAT,
-    drop_added_defaults,
     episodes_from_state,
     episodes_to_state,
     file_lock,
@@ -40,11 +39,7 @@ __all__ = ["PRETRAIN_VERSION", "pretrain_key", "pretrain_agent", "fleet_samples"
 
 log = logging.getLogger(__name__)
 
-PRETRAIN_VERSION = 1  # bump when the pre-training procedure changes, to invalidate old cache entries
-
-# keys added after cache entries were committed, at the value that reproduces those entries: at that
-# value they are left out of the key (as fleet_rl.fleet.checkpoint's _ADDED_DEFAULTS for run dirs)
-_ADDED_DEFAULTS = {("optim", "compile"): False, ("model", "inducing_jitter"): 0.0}
+PRETRAIN_VERSION = 2  # bump when the pre-training procedure changes, to invalidate old cache entries
 
 
 def _container(node) -> dict:
@@ -63,19 +58,8 @@ def _optim_cfg(cfg: DictConfig) -> DictConfig:
     return OmegaConf.create(optim)
 
 
-def _uses_fitc(cfg: DictConfig) -> bool:
-    """Whether any of the pre-training's model fits (at most ``episodes * horizon`` samples) is
-    large enough for FITC moment matching."""
-    threshold = cfg.model.get("sparse_threshold")
-    return threshold is not None and int(cfg.pretrain.episodes) * int(cfg.pretrain.horizon) > int(threshold)
-
-
 def pretrain_key(cfg: DictConfig, fleet: FleetEnv, agent: int) -> str:
-    """Hash of everything that determines fleet agent ``agent``'s pre-training samples.
-
-    FITC's ``model.inducing_jitter`` enters only where the pre-training uses FITC at all, so that
-    its introduction leaves the keys of exact-only pre-training (the paper's cart-pole) unchanged.
-    """
+    """Hash of everything that determines fleet agent ``agent``'s pre-training samples."""
     settings = {
         "version": PRETRAIN_VERSION,
         "env": fleet.name,
@@ -88,9 +72,7 @@ def pretrain_key(cfg: DictConfig, fleet: FleetEnv, agent: int) -> str:
         "optim": _container(_optim_cfg(cfg)),
         "threads": int(cfg.threads),
     }
-    if not _uses_fitc(cfg):
-        settings["model"].pop("inducing_jitter", None)
-    return stable_hash(drop_added_defaults(settings, _ADDED_DEFAULTS))
+    return stable_hash(settings)
 
 
 def pretrain_agent(

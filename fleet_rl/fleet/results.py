@@ -117,5 +117,10 @@ def write_results(out_dir: Path, state: dict, sweep: bool) -> None:
     write_json(out_dir / MATRICES_JSON, state["matrices"])
     write_json(
         out_dir / STATUS_JSON,
-        {"finished": bool(state["finished"]), "rows": len(state["rows"]), "config_hash": state["config_hash"]},
+        {
+            "finished": bool(state["finished"]),
+            "rows": len(state["rows"]),
+            "config_hash": state["config_hash"],
+            "code_versions": state.get("code_versions", []),
+        },
     )

@@ -38,8 +38,9 @@ from fleet_rl.fleet.checkpoint import (
     read_checkpoint,
     save_state,
 )
-from fleet_rl.fleet.config import EXPERIMENTS, Config, DataSharing, ModelConfig, Policies
+from fleet_rl.fleet.config import EXPERIMENTS, Config, DataSharing, Policies
 from fleet_rl.fleet.pretrain import fleet_samples
+from fleet_rl.fleet.provenance import code_version
 from fleet_rl.fleet.results import EPISODES_CSV, write_results
 from fleet_rl.fleet.trial import Seeding, Trial, TrialSetup
 from fleet_rl.pilco.lockstep import lockstep_map
@@ -184,7 +185,7 @@ def _new_state(h: str, trials: int) -> dict:
     slots = [
         {"rows": [], "correlation_rows": [], "matrices": [], "state": None, "samples": None} for _ in range(trials)
     ]
-    return {"format": FORMAT, "config_hash": h, "finished": False, "trials": slots}
+    return {"format": FORMAT, "config_hash": h, "finished": False, "trials": slots, "code_versions": []}
 
 
 def _flatten(state: dict) -> None:
@@ -229,11 +230,6 @@ def _summary(rows: list[dict]) -> str:
     return f"{', '.join(parts)}; n={r0['n_train']}, fit {r0['fit_seconds']:.1f} s, policy {r0['policy_seconds']:.1f} s"
 
 
-# FITC ridges that committed runs were started with: plain FITC (before the ridge existed) and the
-# default until 2026-12-16 (Figure 3)
-FORMER_RIDGES = (0.0, 1e-6)
-
-
 def _override(group: str, key: str, value: bool | float) -> str:
     """``group.key=value`` as a command-line override that gives ``value`` back exactly."""
     if isinstance(value, bool):
@@ -244,21 +240,12 @@ def _override(group: str, key: str, value: bool | float) -> str:
 
 
 def _started_with(cfg: DictConfig, ckpt: Path) -> str | None:
-    """The overrides (``"key=value ..."``) under which the run in ``ckpt`` was started, if it differs
-    from ``cfg`` only in the kind of rollout steps (``optim.compile``) or in FITC's ridge (one of
-    :data:`FORMER_RIDGES` or today's default, e.g. ``model.inducing_jitter=0``); else ``None``."""
-    compile_flip = {("optim", "compile"): not cfg.optim.compile}
-    flips = [compile_flip]
-    for ridge in (*FORMER_RIDGES, ModelConfig.inducing_jitter):
-        if ridge != float(cfg.model.get("inducing_jitter", 0.0)):
-            flips += [{("model", "inducing_jitter"): ridge}, {**compile_flip, ("model", "inducing_jitter"): ridge}]
-    stored = read_checkpoint(ckpt).get("config_hash")
-    for flip in flips:
-        other = cfg.copy()
-        for (group, key), value in flip.items():
-            other[group][key] = value
-        if config_hash(other) == stored:
-            return " ".join(_override(g, k, v) for (g, k), v in flip.items())
+    """The override (``"optim.compile=..."``) under which the run in ``ckpt`` was started, if it
+    differs from ``cfg`` only in the kind of rollout steps; else ``None``."""
+    other = cfg.copy()
+    other.optim.compile = not cfg.optim.compile
+    if config_hash(other) == read_checkpoint(ckpt).get("config_hash"):
+        return _override("optim", "compile", bool(other.optim.compile))
     return None
 
 
@@ -340,11 +327,16 @@ def _run_locked(cfg: DictConfig, out_dir: Path, plan: ExperimentPlan) -> Path:
         write_results(out_dir, state, plan.sweep)
         log.info("%s %s: already finished; results in %s", plan.name, _seeds_text(cfg), csv_path)
         return csv_path
+    version = code_version()
+    versions = state.setdefault("code_versions", [])
+    if not versions or versions[-1] != version:  # the code this process runs the rest of the run with
+        versions.append(version)
     keep_freed_memory()  # glibc: reuse freed [n, n] blocks instead of faulting pages in again
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     if state["rows"]:
         log.info("%s %s: resuming after %d finished rows (%s)", plan.name, _seeds_text(cfg), len(state["rows"]), ckpt)
+    log.info("%s %s: code %s, config %s", plan.name, _seeds_text(cfg), version, h[:12])
 
     fixed = _fleet_samples(plan, sorted({seed for seed, _ in ids}))
     trials = []

@@ -1,0 +1,211 @@
+"""The whole paper in one command: every experiment of Figures 1-3, the figures and ``claims.md``.
+
+``python scripts/reproduce.py`` runs, figure after figure, each experiment as one lockstep run of
+``trials`` seeds (``seed=0 trials=10``: seeds 0-9) through the experiment command line
+(``scripts/run.py``), ``jobs`` experiments of a figure at a time with one thread each. Every run has
+its own directory ``OUT/runs/<experiment>`` and the cart-pole fleet agents' pre-training is cached
+in ``OUT/cache``, so rerunning the command continues each run from its last finished episode and
+skips finished ones. It then merges the runs' CSVs into ``OUT`` (:func:`~fleet_rl.fleet.collect.collect`),
+draws the figures (:func:`~fleet_rl.fleet.plots.make_figures`) and writes ``OUT/claims.md``
+(:func:`~fleet_rl.fleet.claims.claims_report`). ``OUT/reproduction.json`` records the command and
+each figure's wall time, summed over the invocations that ran it.
+
+``--quick`` is a first check that finishes in minutes: 2 trials, 2 learned episodes of 20 steps,
+small search budgets and three masses in Figure 2, written to ``outputs/reproduce_quick``. Its
+numbers say nothing about the paper's claims.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+from fleet_rl.fleet.claims import claims_report
+from fleet_rl.fleet.collect import collect
+from fleet_rl.fleet.config import EXPERIMENTS
+from fleet_rl.fleet.plots import make_figures
+from fleet_rl.fleet.results import atomic_write_text
+
+__all__ = ["FIGURES", "QUICK", "RECORD_JSON", "CLAIMS_MD", "reproduce", "main"]
+
+log = logging.getLogger(__name__)
+
+# the paper's figures and the experiments each one shows, in the order they run
+FIGURES = {
+    "Figure 1": ["upper_bound", "naive", "dependent_gp"],
+    "Figure 2": ["correlation_sweep"],
+    "Figure 3": ["target_only", "all_agents", "most_similar"],
+}
+# the quick preset: overrides for every run, and for the sweep
+QUICK = {
+    "trials": 2,
+    "all": [
+        "episodes=2",
+        "horizon=20",
+        "optim.iterations=10",
+        "optim.restarts=0",
+        "model.fit_iterations=30",
+        "pretrain.episodes=2",
+    ],
+    "correlation_sweep": ["mass_grid=[0.5,1.0,2.0]"],
+}
+RECORD_JSON = "reproduction.json"
+CLAIMS_MD = "claims.md"
+_RUN_PY = Path(__file__).resolve().parents[2] / "scripts" / "run.py"
+
+
+def _command(name: str, out: Path, trials: int, overrides: list[str]) -> list[str]:
+    return [
+        sys.executable,
+        str(_RUN_PY),
+        f"+experiment={name}",
+        "seed=0",
+        f"trials={trials}",
+        "threads=1",
+        "progress=false",
+        f"hydra.run.dir={out / 'runs' / name}",
+        f"cache_dir={out / 'cache'}",
+        *overrides,
+    ]
+
+
+def _run_figure(names: list[str], commands: dict[str, list[str]], logs: Path, jobs: int, bar: tqdm) -> None:
+    """Run the experiments ``names`` at most ``jobs`` at a time; raise on the first that fails."""
+    logs.mkdir(parents=True, exist_ok=True)
+    pending, running = list(names), {}
+    try:
+        while pending or running:
+            while pending and len(running) < jobs:
+                name = pending.pop(0)
+                fh = open(logs / f"{name}.txt", "a")  # noqa: SIM115 (closed when the process ends)
+                running[name] = (subprocess.Popen(commands[name], stdout=fh, stderr=subprocess.STDOUT), fh)
+            time.sleep(0.5)
+            for name, (proc, fh) in list(running.items()):
+                if proc.poll() is None:
+                    continue
+                fh.close()
+                del running[name]
+                bar.update(1)
+                if proc.returncode != 0:
+                    tail = (logs / f"{name}.txt").read_text().strip().splitlines()[-1:] or ["(no output)"]
+                    raise RuntimeError(f"{name} failed (exit {proc.returncode}): {tail[0]} (log: {logs / name}.txt)")
+    finally:
+        for proc, fh in running.values():  # stopped or failed: the others end too (they resume later)
+            proc.terminate()
+            proc.wait()
+            fh.close()
+
+
+def _load_record(path: Path, command: str, jobs: int) -> dict:
+    record = json.loads(path.read_text()) if path.exists() else {}
+    record.update(command=command, jobs=jobs)
+    record.setdefault("figures", {})
+    return record
+
+
+def reproduce(
+    out: str | Path,
+    trials: int = 10,
+    jobs: int = 2,
+    overrides: list[str] | None = None,
+    per_experiment: dict[str, list[str]] | None = None,
+    figures: list[str] | None = None,
+    command: str = "python scripts/reproduce.py",
+) -> Path:
+    """Run (or continue) the reproduction into ``out``; return the path of ``claims.md``.
+
+    Args:
+        out: the output directory (runs, cache, collected CSVs, figures, record, claims).
+        trials: seeds 0 ... trials - 1 of every experiment, in lockstep.
+        jobs: experiments of a figure run at the same time (one thread each).
+        overrides: Hydra overrides for every run.
+        per_experiment: more overrides by experiment name.
+        figures: the figures to run (default: all of :data:`FIGURES`).
+        command: the command line, for the record.
+
+    Raises:
+        ValueError: a bad argument (before anything runs).
+        RuntimeError: an experiment failed (its log is named).
+    """
+    if trials < 1 or jobs < 1:
+        raise ValueError(f"trials and jobs must be at least 1, got trials={trials}, jobs={jobs}")
+    figures = list(FIGURES) if figures is None else figures
+    unknown = [f for f in figures if f not in FIGURES]
+    if unknown:
+        raise ValueError(f"unknown figure(s) {unknown}: choose from {list(FIGURES)}")
+    per_experiment = per_experiment or {}
+    bad = sorted(set(per_experiment) - set(EXPERIMENTS))
+    if bad:
+        raise ValueError(f"unknown experiment(s) {bad}: choose from {sorted(EXPERIMENTS)}")
+    out = Path(out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    record_path = out / RECORD_JSON
+    record = _load_record(record_path, command, jobs)
+    names = [n for f in figures for n in FIGURES[f]]
+    commands = {n: _command(n, out, trials, [*(overrides or []), *per_experiment.get(n, [])]) for n in names}
+    with tqdm(total=len(names), desc="reproduce", unit="experiment") as bar:
+        for fig in figures:
+            entry = record["figures"].setdefault(fig, {"experiments": FIGURES[fig], "wall_seconds": 0.0})
+            log.info("%s: %s", fig, ", ".join(FIGURES[fig]))
+            t0 = time.perf_counter()
+            try:
+                _run_figure(FIGURES[fig], commands, out / "logs", jobs, bar)
+            finally:
+                entry["wall_seconds"] += time.perf_counter() - t0
+                atomic_write_text(record_path, json.dumps(record, indent=1) + "\n")
+    collect([out / "runs"], out)
+    make_figures(out)
+    claims = out / CLAIMS_MD
+    atomic_write_text(claims, claims_report(out, out / "runs", record))
+    return claims
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of ``scripts/reproduce.py``."""
+    parser = argparse.ArgumentParser(
+        prog="reproduce.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="Hydra overrides for every run")
+    parser.add_argument("--quick", action="store_true", help="a first check in minutes (not the paper's budget)")
+    parser.add_argument("--trials", type=int, default=None, help="seeds per experiment (default 10; --quick: 2)")
+    parser.add_argument("--jobs", type=int, default=2, help="experiments run at the same time (default 2)")
+    parser.add_argument(
+        "--figure", action="append", choices=list(FIGURES), help="run only this figure (repeatable; default: all)"
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="output directory (default results/reproduction; --quick: outputs/reproduce_quick)",
+    )
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    trials = args.trials if args.trials is not None else (QUICK["trials"] if args.quick else 10)
+    out = args.out or Path("outputs/reproduce_quick" if args.quick else "results/reproduction")
+    overrides = [*(QUICK["all"] if args.quick else []), *args.overrides]
+    per = {"correlation_sweep": QUICK["correlation_sweep"]} if args.quick else {}
+    command = "python scripts/reproduce.py " + shlex.join(argv if argv is not None else sys.argv[1:])
+    signal.signal(signal.SIGTERM, _interrupt)  # a terminated command stops its runs too
+    try:
+        claims = reproduce(out, trials, args.jobs, overrides, per, args.figure, command.strip())
+    except (ValueError, RuntimeError) as err:
+        print(f"reproduce: error: {err}", file=sys.stderr)
+        sys.exit(2 if isinstance(err, ValueError) else 1)
+    except KeyboardInterrupt:
+        print("reproduce: stopped; rerun the same command to continue", file=sys.stderr)
+        sys.exit(130)
+    print(claims.read_text())
+    print(claims)

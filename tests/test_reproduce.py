@@ -1,0 +1,144 @@
+"""The reproduction command (``scripts/reproduce.py``) at a tiny budget, and the claims report's rules."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from fleet_rl.fleet.claims import claims_report
+from fleet_rl.fleet.results import EPISODE_COLUMNS
+
+ROOT = Path(__file__).resolve().parents[1]
+REPRODUCE = [sys.executable, str(ROOT / "scripts" / "reproduce.py")]
+# the quick preset cut further: one trial, one learned episode of 5 steps
+TINY = [
+    "--quick",
+    "--trials",
+    "1",
+    "episodes=1",
+    "horizon=5",
+    "optim.iterations=2",
+    "model.fit_iterations=5",
+    "pretrain.episodes=1",
+    "pretrain.iterations=1",
+    "optim.compile=false",
+]
+
+
+def _env() -> dict:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    env.pop("HYDRA_FULL_ERROR", None)
+    return env
+
+
+def _reproduce(out: Path, *args: str) -> subprocess.CompletedProcess:
+    cmd = [*REPRODUCE, *TINY, "--out", str(out), *args]
+    return subprocess.run(cmd, cwd=out.parent, env=_env(), capture_output=True, text=True, timeout=600)
+
+
+def test_quick_preset_runs_every_figure_collects_and_reports_and_a_rerun_skips(tmp_path):
+    out = tmp_path / "repro"
+    first = _reproduce(out)
+    assert first.returncode == 0, first.stderr[-2000:]
+    for name in ("pendulum.csv", "cartpole.csv", "correlations.csv", "claims.md", "reproduction.json"):
+        assert (out / name).exists(), name
+    for png in ("figure1_pendulum.png", "figure2_correlations.png", "figure3_cartpole.png"):
+        assert (out / png).stat().st_size > 0
+    claims = (out / "claims.md").read_text()
+    for claim in ("(1) Figure 1", "(2) Figure 2", "(3) Figure 3", "(4) Figure 3"):
+        row = next(line for line in claims.splitlines() if line.startswith(f"| {claim}"))
+        assert "not run" not in row and any(v in row for v in ("**holds**", "**partly holds**", "**fails**")), row
+    assert "Produced by one code version" in claims
+    record = json.loads((out / "reproduction.json").read_text())
+    assert list(record["figures"]) == ["Figure 1", "Figure 2", "Figure 3"]
+    assert all(f["wall_seconds"] > 0 for f in record["figures"].values())
+    pendulum = pd.read_csv(out / "pendulum.csv")
+    assert set(pendulum["experiment"]) == {"upper_bound", "naive", "dependent_gp"}
+    assert sorted(pd.read_csv(out / "correlations.csv")["mass_b"].unique()) == [0.5, 1.0, 2.0]
+    status = json.loads((out / "runs" / "naive" / "status.json").read_text())
+    assert status["finished"] and len(status["code_versions"]) == 1
+
+    before = {p: (out / p).read_bytes() for p in ("pendulum.csv", "cartpole.csv", "correlations.csv")}
+    again = _reproduce(out)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert {p: (out / p).read_bytes() for p in before} == before  # finished runs are skipped, not rerun
+    assert "already finished" in (out / "logs" / "naive.txt").read_text()
+
+
+def test_bad_arguments_get_one_line_before_any_run(tmp_path):
+    for args, expected in (
+        (["--trials", "0"], "trials and jobs must be at least 1"),
+        (["--jobs", "0"], "trials and jobs must be at least 1"),
+    ):
+        r = subprocess.run([*REPRODUCE, "--out", str(tmp_path / "x"), *args], capture_output=True, text=True)
+        assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and expected in r.stderr, r.stderr
+        assert not (tmp_path / "x" / "runs").exists()
+    r = subprocess.run([*REPRODUCE, "--figure", "Figure 9"], capture_output=True, text=True)
+    assert r.returncode == 2 and "invalid choice" in r.stderr
+
+
+def _frame(experiment: str, env: str, totals: list[float], shared: str | None = None) -> pd.DataFrame:
+    rows = []
+    for seed, total in enumerate(totals):
+        for episode in range(3):
+            ret = 0.0 if episode == 0 else total / 2
+            rows.append(
+                dict(experiment=experiment, env=env, seed=seed, agent=0, episode=episode, **{"return": ret})
+                | dict(shared_with=None if episode == 0 else shared)
+            )
+    return pd.DataFrame(rows).reindex(columns=EPISODE_COLUMNS)
+
+
+def _write(results: Path, frames: list[pd.DataFrame], name: str) -> None:
+    pd.concat(frames).to_csv(results / name, index=False)
+
+
+def test_claims_follow_the_stated_rules(tmp_path):
+    """Clear effects give **holds**; no effect gives **fails**; the numbers are the data's."""
+    rng = np.random.default_rng(0)
+    results = tmp_path / "results"
+    (results / "runs" / "a").mkdir(parents=True)
+    (results / "runs" / "a" / "episodes.csv").write_text("experiment\n")
+    (results / "runs" / "a" / "status.json").write_text(
+        json.dumps({"finished": True, "config_hash": "ab" * 32, "code_versions": ["c0ffee"]})
+    )
+    base = 20 + rng.normal(0, 1, 10)
+    _write(
+        results,
+        [
+            _frame("upper_bound", "pendulum", base + 11 + rng.normal(0, 0.5, 10)),
+            _frame("dependent_gp", "pendulum", base + 10),
+            _frame("naive", "pendulum", base + rng.normal(0, 0.5, 10)),
+        ],
+        "pendulum.csv",
+    )
+    masses = [0.5, 1.0, 2.0]
+    corr = [
+        dict(seed=s, episode=2, agent_a=0, agent_b=1, mass_b=m, correlation=1 - 0.05 * abs(m - 1) + 0.001 * s)
+        for s in range(10)
+        for m in masses
+    ]
+    pd.DataFrame(corr).to_csv(results / "correlations.csv", index=False)
+    _write(
+        results,
+        [
+            _frame("target_only", "cartpole", base),
+            _frame("most_similar", "cartpole", base + rng.normal(0, 0.5, 10), shared="2"),  # no faster; never agent 1
+            _frame("all_agents", "cartpole", base - 15 + rng.normal(0, 0.5, 10)),
+        ],
+        "cartpole.csv",
+    )
+    text = claims_report(results, results / "runs")
+    rows = {line.split("|")[1].strip()[:3]: line for line in text.splitlines() if line.startswith("| (")}
+    assert rows["(1)"].endswith("**holds** |"), rows["(1)"]
+    assert rows["(2)"].endswith("**holds** |"), rows["(2)"]
+    assert rows["(3)"].endswith("**fails** |") and "0 of 20" in rows["(3)"], rows["(3)"]
+    assert rows["(4)"].endswith("**partly holds** |"), rows["(4)"]  # all agents slowest, most similar not faster
+    assert "Produced by one code version: `c0ffee`" in text
+    assert f"dependent GPs {(base + 10).mean():.2f}" in rows["(1)"]
