@@ -30,12 +30,7 @@ hydra:
     name: fleet_rl
     config:
       override_dirname:
-        # model.inducing_jitter (FITC's ridge, a numerics setting) names no directory, so that a run
-        # started under a former default continues in its own directory once the override that the
-        # resume error names is added (its checkpoint's config hash still tells the ridges apart);
-        # a sweep over the ridge names it in the subdir (jobs sharing a directory are refused), e.g.
-        # 'hydra.sweep.subdir=${experiment.name}/ridge_${model.inducing_jitter}/${hydra.job.override_dirname}'
-        exclude_keys: [experiment, stop_after_episode, progress, cache_dir, hydra.launcher.n_jobs, model.inducing_jitter]
+        exclude_keys: [experiment, stop_after_episode, progress, cache_dir, hydra.launcher.n_jobs]
   # deterministic directories, so that rerunning the same command continues (or skips) the run
   run:
     dir: outputs/runs/${experiment.name}/${hydra.job.override_dirname}

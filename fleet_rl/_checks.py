@@ -17,6 +17,20 @@ def as_float64(x, name: str, ndim: int | None = None) -> torch.Tensor:
     return t
 
 
+def gaussian_input(mean: torch.Tensor, cov: torch.Tensor, name: str = "cov") -> None:
+    """Raise unless ``mean [B, D]`` and ``cov [B, D, D]`` are finite and every ``cov[b]`` is symmetric
+    and positive semi-definite (to a relative tolerance of 1e-10 of its largest entry)."""
+    if not (torch.isfinite(mean).all() and torch.isfinite(cov).all()):
+        raise ValueError(f"the input mean or {name} contains NaN or inf")
+    scale = cov.abs().amax(dim=(-2, -1)).clamp_min(torch.finfo(cov.dtype).tiny)
+    asym = (cov - cov.mT).abs().amax(dim=(-2, -1)) / scale
+    if (asym > 1e-10).any():
+        raise ValueError(f"{name} must be symmetric (relative asymmetry {asym.max().item():.1e})")
+    low = torch.linalg.eigvalsh(cov).amin(dim=-1) / scale
+    if (low < -1e-10).any():
+        raise ValueError(f"{name} must be positive semi-definite (smallest eigenvalue {low.min().item():.2e} relative)")
+
+
 def positive(value, name: str) -> float:
     """Return ``value`` as a float, raising unless it is finite and > 0."""
     try:

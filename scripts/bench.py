@@ -194,6 +194,43 @@ def _moments_at(n: int, threads: int, horizon: int, repeats: int, allocator: str
     return lines
 
 
+def bench_public(args) -> None:
+    """The public one-call path: ``DependentGP.predict_moments`` (2 agents, ``n`` samples, 4 outputs,
+    5 inputs; its prepared terms kept between calls, as they are) against the same call with the terms
+    rebuilt every time, and against TorchRL's ``GPWorldModel.uncertain_forward`` on ``n`` samples of
+    the same sizes, in the same process. Best of ``repeats`` calls each, one Gaussian input."""
+    torch.set_num_threads(args.threads)
+    g = torch.Generator().manual_seed(0)
+    for n in args.n:
+        model = _synthetic_gp(2, n, 5, 4)
+        a = 0.2 * torch.randn(5, 5, generator=g, dtype=torch.float64)
+        s = a @ a.T + 0.05 * torch.eye(5, dtype=torch.float64)
+        m = 0.1 * torch.randn(5, generator=g, dtype=torch.float64)
+
+        def rebuilt(model=model, m=m, s=s):
+            model.__dict__.pop("_prepared", None)
+            return model.predict_moments(m, s, agent=0)
+
+        def call(model=model, m=m, s=s):
+            return model.predict_moments(m, s, agent=0)
+
+        with torch.no_grad():
+            kept = _timed(call, args.repeats)
+            fresh = _timed(rebuilt, args.repeats)
+        model.__dict__.pop("_prepared", None)
+        graph = _timed(call, args.repeats)  # autograd on: the moments' graph to the hyperparameters
+        peer = _torchrl_step(n, args.repeats)
+        line = (
+            f"  n={n}: predict_moments under no_grad {kept * 1e3:.3f} ms per call (terms rebuilt every call: "
+            f"{fresh * 1e3:.3f} ms; with autograd {graph * 1e3:.3f} ms)"
+        )
+        if peer is None:
+            line += "; TorchRL not installed (pip install -e '.[bench]')"
+        else:
+            line += f"; TorchRL uncertain_forward (no_grad) {peer[1] * 1e3:.2f} ms: {peer[1] / kept:.0f}x"
+        print(line)
+
+
 def bench_moments(args) -> None:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
@@ -739,6 +776,11 @@ def main(argv=None) -> None:
         help="skip the torch.compile'd rollout (timed with the first allocator, after compiling)",
     )
     p.set_defaults(func=bench_moments)
+    p = sub.add_parser("public", help="DependentGP.predict_moments, one call, against TorchRL")
+    p.add_argument("--n", type=int, nargs="+", default=[300])
+    p.add_argument("--repeats", type=int, default=30)
+    p.add_argument("--threads", type=int, default=2)
+    p.set_defaults(func=bench_public)
     p = sub.add_parser("batch", help="pendulum rollouts: B=1 against a batch")
     p.add_argument("--n", type=int, nargs="+", default=[80, 240, 560])
     p.add_argument("--batch", type=int, default=10)

@@ -53,22 +53,6 @@ def _chains(tmp: Path) -> dict[str, list[tuple[str, list[str]]]]:
             run("finished", *dep, dir_name="dependent_gp"),
             run("other_kind", *dep, "optim.compile=true", dir_name="dependent_gp"),
         ],
-        "plain_fitc": [
-            run("plain_fitc", *dep, "model.inducing_jitter=0"),
-            run("ridged", *dep, dir_name="plain_fitc"),
-        ],
-        "former_ridge": [
-            run("former_ridge", *dep, "model.inducing_jitter=1e-6"),
-            run("default_ridge", *dep, dir_name="former_ridge"),
-        ],
-        "ridge_named": [  # a sweep started at the former ridge, rerun without it, then with it named
-            (name, [*RUN, "-m", *dep, *extra, f"hydra.sweep.dir={tmp / 'ridge_named'}"])
-            for name, extra in (
-                ("ridge_started", ["model.inducing_jitter=1e-6", "stop_after_episode=1"]),
-                ("ridge_unnamed", []),
-                ("ridge_named", ["model.inducing_jitter=1e-06"]),
-            )
-        ],
         "again": [run("again", *dep)],
         "lockstep": [
             run("lockstep", *dep, "trials=2"),
@@ -250,40 +234,16 @@ def test_compiled_rollouts_give_the_eager_rows(runs):
     pd.testing.assert_frame_equal(a[first][numeric], b[first][numeric], check_exact=False, rtol=1e-6, atol=1e-9)
 
 
-@pytest.mark.parametrize(
-    "first, second, setting",
-    [
-        ("dependent_gp", "other_kind", "optim.compile=false"),
-        ("plain_fitc", "ridged", "model.inducing_jitter=0"),
-        ("former_ridge", "default_ridge", "model.inducing_jitter=1e-06"),
-    ],
-)
-def test_run_started_otherwise_says_which_setting_continues_it(runs, first, second, setting):
-    """A run directory started with the other kind of rollout steps, with plain FITC (before the
-    ridge existed) or with the former default ridge, is left as it is, and the one-line error names
-    the override that continues it."""
-    r = runs[1][second]
+def test_run_started_with_the_other_kind_of_steps_says_which_setting_continues_it(runs):
+    """A run directory started with the other kind of rollout steps (eager here, compiled asked)
+    is left as it is, and the one-line error names the override that continues it."""
+    first, setting = "dependent_gp", "optim.compile=false"
+    r = runs[1]["other_kind"]
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and f"pass {setting} to continue it" in lines[0], r.stderr
     rows = _episodes(_ok(runs, first))  # the first run's rows, all episodes of both agents, untouched
     assert sorted(rows["episode"].unique()) == [0, 1, 2] and len(rows) == 6
-
-
-def test_naming_the_ridge_continues_the_run_in_its_own_directory(runs):
-    """``model.inducing_jitter`` is left out of the run directory's name: a sweep started at the
-    former ridge and killed after episode 1, rerun without it, stops with the error that names the
-    override; rerun with it, it resumes in the same directory and gives the uninterrupted run's rows."""
-    tmp, results = runs
-    assert results["ridge_started"].returncode == 0, results["ridge_started"].stderr[-3000:]
-    assert "pass model.inducing_jitter=1e-06 to continue it" in results["ridge_unnamed"].stderr
-    r = results["ridge_named"]
-    assert r.returncode == 0, r.stderr[-3000:]
-    (out,) = (tmp / "ridge_named" / "dependent_gp").iterdir()
-    assert "model.inducing_jitter" not in out.name
-    assert "resuming after" in r.stdout + r.stderr
-    a, b = _episodes(out), _episodes(_ok(runs, "former_ridge"))
-    pd.testing.assert_frame_equal(a.drop(columns=TIMINGS), b.drop(columns=TIMINGS))
 
 
 def test_a_run_directory_in_use_is_refused(tmp_path):

@@ -260,3 +260,23 @@ def test_predict_moments_reuses_its_terms_until_the_model_changes():
     assert not torch.equal(changed, first) and torch.equal(changed, fresh(1))
     m.num_inducing = 20
     assert torch.equal(m.predict_moments(mean, cov, agent=1, sparse=True)[0], fresh(1, sparse=True))
+
+
+@pytest.mark.parametrize(
+    "mean, cov, message",
+    [
+        (torch.tensor([float("nan"), 0.0, 0.0]), 0.05 * torch.eye(3), "NaN or inf"),
+        (torch.zeros(3), -torch.eye(3), "positive semi-definite"),
+        (torch.zeros(3), torch.tensor([[1.0, 0.5, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]), "symmetric"),
+        (torch.zeros(3), torch.full((3, 3), float("inf")), "NaN or inf"),
+        (torch.zeros(2), torch.eye(2), "mean must be"),
+    ],
+)
+def test_predict_moments_rejects_an_input_that_is_not_a_gaussian(mean, cov, message):
+    """A NaN mean, a negative-definite or asymmetric covariance gets one clear error, not moments."""
+    m = _dependent_model()
+    with pytest.raises(ValueError, match=message) as err:
+        m.predict_moments(mean, cov, agent=0)
+    assert "\n" not in str(err.value)
+    mu, s, _ = m.predict_moments(torch.zeros(3), torch.zeros(3, 3), agent=0)  # a point input is a Gaussian too
+    assert torch.isfinite(mu).all() and torch.isfinite(s).all()

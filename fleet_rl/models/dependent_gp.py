@@ -30,7 +30,7 @@ import torch
 from gpytorch.constraints import GreaterThan, Positive
 from gpytorch.kernels import RBFKernel, ScaleKernel
 
-from fleet_rl._checks import as_float64, finite_grads, reject_trial_point
+from fleet_rl._checks import as_float64, finite_grads, gaussian_input, reject_trial_point
 from fleet_rl.kernels import SphericalCoregionalizationKernel
 from fleet_rl.models.exact_mll import CholeskyError, exact_mll, robust_cholesky, se_ard
 from fleet_rl.models.moments import PredictiveTerms, moment_match, prepare
@@ -592,6 +592,10 @@ class DependentGP(torch.nn.Module):
         Returns:
             ``(mean [E], cov [E, E], cross [D, E])`` (with a leading ``B`` for batched input), where
             ``cross = Cov[x, Δ]`` itself.
+
+        Raises:
+            ValueError: shapes that do not match the model's inputs, a non-finite mean or covariance,
+                or a covariance that is not symmetric positive semi-definite.
         """
         m = torch.as_tensor(mean, dtype=torch.float64)
         s = torch.as_tensor(cov, dtype=torch.float64)
@@ -600,6 +604,7 @@ class DependentGP(torch.nn.Module):
         d = self.train_inputs.shape[1]
         if m.shape[-1] != d or s.shape[-2:] != (d, d) or s.shape[0] != m.shape[0]:
             raise ValueError(f"mean must be [B, {d}] and cov [B, {d}, {d}], got {tuple(m.shape)}, {tuple(s.shape)}")
+        gaussian_input(m, s)
         agent, sparse = self._agent_index(agent), self.uses_sparse() if sparse is None else bool(sparse)
         key = (agent, sparse, self.num_inducing, self.inducing_seed, self.inducing_jitter)
         cache = self.__dict__.setdefault("_prepared", {})
