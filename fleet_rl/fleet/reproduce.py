@@ -10,8 +10,8 @@ draws the figures (:func:`~fleet_rl.fleet.plots.make_figures`) and writes ``OUT/
 (:func:`~fleet_rl.fleet.claims.claims_report`). ``OUT/reproduction.json`` records the command and
 each figure's wall time, summed over the invocations that ran it.
 
-``--quick`` is a first check that finishes in minutes: 2 trials, 2 learned episodes of 20 steps,
-small search budgets and three masses in Figure 2, written to ``outputs/reproduce_quick``. Its
+``--quick`` is a first check that finishes in minutes: 2 trials, 3 learned episodes, 20 search
+iterations without restarts, 3 pre-training episodes per fleet agent and three masses in Figure 2, written to ``outputs/reproduce_quick``. Its
 numbers say nothing about the paper's claims.
 """
 
@@ -49,12 +49,10 @@ FIGURES = {
 QUICK = {
     "trials": 2,
     "all": [
-        "episodes=2",
-        "horizon=20",
-        "optim.iterations=10",
+        "episodes=3",
+        "optim.iterations=20",
         "optim.restarts=0",
-        "model.fit_iterations=30",
-        "pretrain.episodes=2",
+        "pretrain.episodes=3",
     ],
     "correlation_sweep": ["mass_grid=[0.5,1.0,2.0]"],
 }
