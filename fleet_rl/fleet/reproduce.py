@@ -11,8 +11,8 @@ draws the figures (:func:`~fleet_rl.fleet.plots.make_figures`) and writes ``OUT/
 each figure's wall time, summed over the invocations that ran it.
 
 ``--quick`` is a first check that finishes in minutes: 2 trials, 3 learned episodes, 20 search
-iterations without restarts, 3 pre-training episodes per fleet agent and three masses in Figure 2, written to ``outputs/reproduce_quick``. Its
-numbers say nothing about the paper's claims.
+iterations without restarts, 3 pre-training episodes per fleet agent and three masses in Figure 2,
+written to ``outputs/reproduce_quick``. Its numbers say nothing about the paper's claims.
 """
 
 from __future__ import annotations
