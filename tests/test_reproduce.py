@@ -142,3 +142,18 @@ def test_claims_follow_the_stated_rules(tmp_path):
     assert rows["(4)"].endswith("**partly holds** |"), rows["(4)"]  # all agents slowest, most similar not faster
     assert "Produced by one code version: `c0ffee`" in text
     assert f"dependent GPs {(base + 10).mean():.2f}" in rows["(1)"]
+
+
+def test_a_split_experiment_runs_consecutive_blocks_of_the_seeds():
+    from fleet_rl.fleet.reproduce import _runs
+
+    assert _runs("correlation_sweep", 10) == [
+        ("correlation_sweep/seeds_0-4", 0, 5),
+        ("correlation_sweep/seeds_5-9", 5, 5),
+    ]
+    assert _runs("correlation_sweep", 3) == [
+        ("correlation_sweep/seeds_0-1", 0, 2),
+        ("correlation_sweep/seeds_2-2", 2, 1),
+    ]
+    assert _runs("correlation_sweep", 1) == [("correlation_sweep", 0, 1)]
+    assert _runs("naive", 10) == [("naive", 0, 10)]

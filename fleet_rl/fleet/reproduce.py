@@ -3,7 +3,8 @@
 ``python scripts/reproduce.py`` runs, figure after figure, each experiment as one lockstep run of
 ``trials`` seeds (``seed=0 trials=10``: seeds 0-9) through the experiment command line
 (``scripts/run.py``), ``jobs`` experiments of a figure at a time with one thread each. Every run has
-its own directory ``OUT/runs/<experiment>`` and the cart-pole fleet agents' pre-training is cached
+its own directory ``OUT/runs/<experiment>`` (Figure 2's sweep runs as two runs over seeds 0-4 and
+5-9, so that it keeps two cores busy, :data:`SPLIT`) and the cart-pole fleet agents' pre-training is cached
 in ``OUT/cache``, so rerunning the command continues each run from its last finished episode and
 skips finished ones. It then merges the runs' CSVs into ``OUT`` (:func:`~fleet_rl.fleet.collect.collect`),
 draws the figures (:func:`~fleet_rl.fleet.plots.make_figures`) and writes ``OUT/claims.md``
@@ -39,11 +40,13 @@ __all__ = ["FIGURES", "QUICK", "RECORD_JSON", "CLAIMS_MD", "reproduce", "main"]
 
 log = logging.getLogger(__name__)
 
-# the paper's figures and the experiments each one shows, in the order they run
+# the paper's figures and the experiments each one shows, in the order they start (the longest
+# first, so that two jobs end close together; the cart-pole fleet experiments split the fleet
+# agents' pre-training between them through the cache's locks)
 FIGURES = {
-    "Figure 1": ["upper_bound", "naive", "dependent_gp"],
+    "Figure 1": ["dependent_gp", "upper_bound", "naive"],
     "Figure 2": ["correlation_sweep"],
-    "Figure 3": ["target_only", "all_agents", "most_similar"],
+    "Figure 3": ["all_agents", "most_similar", "target_only"],
 }
 # the quick preset: overrides for every run, and for the sweep
 QUICK = {
@@ -56,24 +59,41 @@ QUICK = {
     ],
     "correlation_sweep": ["mass_grid=[0.5,1.0,2.0]"],
 }
+# experiments run as this many runs over consecutive blocks of the seeds, so that a figure of one
+# experiment keeps two cores busy (the split does not depend on --jobs: a rerun finds the same runs)
+SPLIT = {"correlation_sweep": 2}
 RECORD_JSON = "reproduction.json"
 CLAIMS_MD = "claims.md"
 _RUN_PY = Path(__file__).resolve().parents[2] / "scripts" / "run.py"
 
 
-def _command(name: str, out: Path, trials: int, overrides: list[str]) -> list[str]:
+def _runs(name: str, trials: int) -> list[tuple[str, int, int]]:
+    """``(run key, first seed, trials)`` of experiment ``name``'s runs (see :data:`SPLIT`)."""
+    blocks = min(SPLIT.get(name, 1), trials)
+    sizes = [trials // blocks + (b < trials % blocks) for b in range(blocks)]
+    if blocks == 1:
+        return [(name, 0, trials)]
+    firsts = [sum(sizes[:b]) for b in range(blocks)]
+    return [(f"{name}/seeds_{f}-{f + k - 1}", f, k) for f, k in zip(firsts, sizes, strict=True)]
+
+
+def _command(key: str, name: str, out: Path, seed: int, trials: int, overrides: list[str]) -> list[str]:
     return [
         sys.executable,
         str(_RUN_PY),
         f"+experiment={name}",
-        "seed=0",
+        f"seed={seed}",
         f"trials={trials}",
         "threads=1",
         "progress=false",
-        f"hydra.run.dir={out / 'runs' / name}",
+        f"hydra.run.dir={out / 'runs' / key}",
         f"cache_dir={out / 'cache'}",
         *overrides,
     ]
+
+
+def _log_name(key: str) -> str:
+    return key.replace("/", "_") + ".txt"
 
 
 def _run_figure(names: list[str], commands: dict[str, list[str]], logs: Path, jobs: int, bar: tqdm) -> None:
@@ -84,7 +104,7 @@ def _run_figure(names: list[str], commands: dict[str, list[str]], logs: Path, jo
         while pending or running:
             while pending and len(running) < jobs:
                 name = pending.pop(0)
-                fh = open(logs / f"{name}.txt", "a")  # noqa: SIM115 (closed when the process ends)
+                fh = open(logs / _log_name(name), "a")  # noqa: SIM115 (closed when the process ends)
                 running[name] = (subprocess.Popen(commands[name], stdout=fh, stderr=subprocess.STDOUT), fh)
             time.sleep(0.5)
             for name, (proc, fh) in list(running.items()):
@@ -94,8 +114,9 @@ def _run_figure(names: list[str], commands: dict[str, list[str]], logs: Path, jo
                 del running[name]
                 bar.update(1)
                 if proc.returncode != 0:
-                    tail = (logs / f"{name}.txt").read_text().strip().splitlines()[-1:] or ["(no output)"]
-                    raise RuntimeError(f"{name} failed (exit {proc.returncode}): {tail[0]} (log: {logs / name}.txt)")
+                    log_file = logs / _log_name(name)
+                    tail = log_file.read_text().strip().splitlines()[-1:] or ["(no output)"]
+                    raise RuntimeError(f"{name} failed (exit {proc.returncode}): {tail[0]} (log: {log_file})")
     finally:
         for proc, fh in running.values():  # stopped or failed: the others end too (they resume later)
             proc.terminate()
@@ -148,15 +169,22 @@ def reproduce(
     out.mkdir(parents=True, exist_ok=True)
     record_path = out / RECORD_JSON
     record = _load_record(record_path, command, jobs)
-    names = [n for f in figures for n in FIGURES[f]]
-    commands = {n: _command(n, out, trials, [*(overrides or []), *per_experiment.get(n, [])]) for n in names}
-    with tqdm(total=len(names), desc="reproduce", unit="experiment") as bar:
+    commands, keys = {}, {}
+    for fig in figures:
+        keys[fig] = []
+        for name in FIGURES[fig]:
+            extra = [*(overrides or []), *per_experiment.get(name, [])]
+            for key, seed, k in _runs(name, trials):
+                commands[key] = _command(key, name, out, seed, k, extra)
+                keys[fig].append(key)
+    names = list(commands)
+    with tqdm(total=len(names), desc="reproduce", unit="run") as bar:
         for fig in figures:
             entry = record["figures"].setdefault(fig, {"experiments": FIGURES[fig], "wall_seconds": 0.0})
             log.info("%s: %s", fig, ", ".join(FIGURES[fig]))
             t0 = time.perf_counter()
             try:
-                _run_figure(FIGURES[fig], commands, out / "logs", jobs, bar)
+                _run_figure(keys[fig], commands, out / "logs", jobs, bar)
             finally:
                 entry["wall_seconds"] += time.perf_counter() - t0
                 atomic_write_text(record_path, json.dumps(record, indent=1) + "\n")

@@ -1,0 +1,7 @@
+- +experiment=target_only
+- env=pendulum
+- policy.form=weights
+- seed=0
+- trials=10
+- threads=1
+- progress=false
