@@ -328,7 +328,7 @@ def _run_locked(cfg: DictConfig, out_dir: Path, plan: ExperimentPlan) -> Path:
         log.info("%s %s: already finished; results in %s", plan.name, _seeds_text(cfg), csv_path)
         return csv_path
     version = code_version()
-    versions = state.setdefault("code_versions", [])
+    versions = state["code_versions"]
     if not versions or versions[-1] != version:  # the code this process runs the rest of the run with
         versions.append(version)
     keep_freed_memory()  # glibc: reuse freed [n, n] blocks instead of faulting pages in again
