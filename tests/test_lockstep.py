@@ -132,3 +132,24 @@ def test_importing_fleet_rl_before_computing_selects_mkls_strict_mode():
     env = {k: v for k, v in os.environ.items() if k != "MKL_CBWR"}  # fleet_rl set it for child processes
     out = subprocess.run([sys.executable, "-c", late], capture_output=True, text=True, env=env, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_a_problem_waiting_outside_does_not_hold_back_the_others():
+    """A problem blocked on something outside its lockstep (another process's lock) under
+    ``waiting_outside`` lets the others' rollouts run; without it they would wait for it."""
+    import threading
+
+    from fleet_rl.pilco.lockstep import waiting_outside
+
+    gate, gp = threading.Event(), _gp(0)
+
+    def fn(i):
+        if i == 0:
+            with waiting_outside():
+                return gate.wait(timeout=30)  # set by the other problem once its rollout has run
+        value = evaluate_returns(Request(_policy(1), gp, SPEC, 5, grad=False))[0]
+        gate.set()
+        return value
+
+    waited, value = lockstep_map(fn, [0, 1])
+    assert waited is True and torch.isfinite(value)

@@ -14,6 +14,7 @@ then compute the same entry twice (identical files), as before.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from pathlib import Path
 
@@ -32,7 +33,7 @@ from fleet_rl.fleet.checkpoint import (
 )
 from fleet_rl.fleet.config import DataSharing, Policies
 from fleet_rl.fleet.trial import Seeding, Trial, TrialSetup
-from fleet_rl.pilco.lockstep import lockstep_map
+from fleet_rl.pilco.lockstep import lockstep_map, waiting_outside
 from fleet_rl.pilco.loop import Episode
 
 __all__ = ["PRETRAIN_VERSION", "pretrain_key", "pretrain_agent", "fleet_samples"]
@@ -138,7 +139,9 @@ def fleet_samples(cfg: DictConfig, fleet: FleetEnv, agents: list[int], cache_dir
     def take(a: int, wait: bool) -> bool:
         """Load or compute agent ``a``'s entry under its lock; ``False`` if another run holds it."""
         key, path = entries[a]
-        with file_lock(path, wait) as taken:
+        with contextlib.ExitStack() as stack:
+            with waiting_outside() if wait else contextlib.nullcontext():  # the other runs' rollouts go on
+                taken = stack.enter_context(file_lock(path, wait))
             if not taken:
                 return False
             if path.exists():

@@ -23,6 +23,7 @@ References:
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 import warnings
@@ -37,7 +38,7 @@ from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms, stack_
 from fleet_rl.pilco.policy import PolicyBatch
 from fleet_rl.pilco.rollout import RolloutError, TaskSpec, rollout
 
-__all__ = ["Request", "evaluate_returns", "lockstep_map", "LockstepStats", "stats"]
+__all__ = ["Request", "evaluate_returns", "lockstep_map", "waiting_outside", "LockstepStats", "stats"]
 
 T = TypeVar("T")
 _local = threading.local()
@@ -209,6 +210,24 @@ def evaluate_returns(request: Request):
     if isinstance(result, BaseException):
         raise result
     return result
+
+
+@contextlib.contextmanager
+def waiting_outside():
+    """Mark the calling thread as waiting on something outside its lockstep (a lock that another
+    process holds, say) for the ``with`` block: meanwhile it counts as not running, so the other
+    problems' rollouts are evaluated without it. Without this, a problem blocked that way would hold
+    back every batch of its lockstep, and two processes waiting on each other's locks would stall
+    for ever. Outside :func:`lockstep_map` it does nothing."""
+    coord = getattr(_local, "coordinator", None)
+    if coord is None:
+        yield
+        return
+    coord.leave()
+    try:
+        yield
+    finally:
+        coord.join()
 
 
 def lockstep_map(fn: Callable[[T], object], items: Sequence[T]) -> list:
