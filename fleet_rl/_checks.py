@@ -53,6 +53,17 @@ def non_negative(value, name: str) -> float:
     return v
 
 
+def finite_nonzero(value, name: str) -> float:
+    """Return ``value`` as a float, raising unless it is finite and != 0."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a non-zero number, got {value!r}") from None
+    if not math.isfinite(v) or v == 0:
+        raise ValueError(f"{name} must be a non-zero finite number, got {value!r}")
+    return v
+
+
 REJECTED_LOSS = 1e6  # loss reported for an L-BFGS trial point where the objective is not defined
 
 

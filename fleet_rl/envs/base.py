@@ -26,7 +26,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from fleet_rl._checks import non_negative, positive
+from fleet_rl._checks import finite_nonzero, non_negative, positive
 from fleet_rl.pilco.reward import REWARD_FORMS, pole_tip, saturating_reward, tip_target, upright_state
 
 __all__ = ["SwingUpEnv", "rk4_zoh"]
@@ -80,6 +80,7 @@ class SwingUpEnv(gym.Env):
         reward_form: str = "tip",
         substeps: int,
         render_mode: str | None,
+        actuation: float = 1.0,
     ) -> None:
         """Validate the common parameters and build the spaces."""
         self.max_action = positive(max_action, max_action_name)
@@ -87,6 +88,7 @@ class SwingUpEnv(gym.Env):
         self.gravity = positive(gravity, "gravity")
         self.noise_std = non_negative(noise_std, "noise_std")
         self.reward_width = positive(reward_width, "reward_width")
+        self.actuation = finite_nonzero(actuation, "actuation")
         if reward_form not in REWARD_FORMS:
             raise ValueError(f"reward_form must be one of {REWARD_FORMS}, got {reward_form!r}")
         self.reward_form = reward_form
@@ -161,7 +163,7 @@ class SwingUpEnv(gym.Env):
     def step(self, action):
         """Apply ``action [1]`` for ``dt``; return ``(obs [S], reward, False, False, info)``."""
         a = self._check_action(action)
-        self.state = rk4_zoh(self.dynamics, self.state, a, self.dt, self.substeps)
+        self.state = rk4_zoh(self.dynamics, self.state, self.actuation * a, self.dt, self.substeps)
         self._last_action = float(a[0])
         reward = self.reward(self.state)
         return self._observe(), reward, False, False, {"state": self.state.copy(), "action": a}

@@ -51,6 +51,8 @@ class CartPoleSwingUpEnv(SwingUpEnv):
         reward_width: width ``w`` of the saturating reward.
         reward_form: ``"tip"`` (pole-tip position, the default) or ``"state"`` (the literal state).
         substeps: RK4 steps per ``dt``.
+        actuation: gain of the applied action (the plant receives ``actuation * u``; ``-1``
+            reverses it, as for a fleet member wired the other way round); non-zero.
         render_mode: ``None`` or ``"rgb_array"``.
     """
 
@@ -72,6 +74,7 @@ class CartPoleSwingUpEnv(SwingUpEnv):
         reward_form: str = "tip",
         substeps: int = 50,
         render_mode: str | None = None,
+        actuation: float = 1.0,
     ):
         self.pole_length = positive(pole_length, "pole_length")
         self.pole_mass = positive(pole_mass, "pole_mass")
@@ -88,6 +91,7 @@ class CartPoleSwingUpEnv(SwingUpEnv):
             reward_form=reward_form,
             substeps=substeps,
             render_mode=render_mode,
+            actuation=actuation,
         )
         self.max_force = self.max_action
 

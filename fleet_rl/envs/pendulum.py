@@ -40,6 +40,8 @@ class PendulumSwingUpEnv(SwingUpEnv):
         reward_width: width ``w`` of the saturating reward.
         reward_form: ``"tip"`` (pole-tip position, the default) or ``"state"`` (the literal state).
         substeps: RK4 steps per ``dt``.
+        actuation: gain of the applied action (the plant receives ``actuation * u``; ``-1``
+            reverses it, as for a fleet member wired the other way round); non-zero.
         render_mode: ``None`` or ``"rgb_array"``.
     """
 
@@ -59,6 +61,7 @@ class PendulumSwingUpEnv(SwingUpEnv):
         reward_form: str = "tip",
         substeps: int = 50,
         render_mode: str | None = None,
+        actuation: float = 1.0,
     ):
         self.mass = positive(mass, "mass")
         self.length = positive(length, "length")
@@ -73,6 +76,7 @@ class PendulumSwingUpEnv(SwingUpEnv):
             reward_form=reward_form,
             substeps=substeps,
             render_mode=render_mode,
+            actuation=actuation,
         )
         self.max_torque = self.max_action
 

@@ -15,7 +15,11 @@ An experiment (design.md §6) is a configuration of one loop:
 * ``model.coupling``: how the model couples the agents it sees (pooled, dependent, independent);
 * ``experiment.policies``: ``shared`` (one policy, optimised through the first learner's process,
   that every learner runs) or ``per_agent`` (each optimised through its own agent's process);
-* ``experiment.sweep_agent`` / ``sweep_param`` with ``mass_grid``: repeat the run for each value.
+* ``experiment.sweep_agent`` / ``sweep_param`` with ``mass_grid``: repeat the run for each value;
+* ``fleet``: ``+experiment=fleet`` builds ``env.agents`` from ``fleet.size`` members whose
+  parameters spread evenly (:class:`FleetConfig`), all of them learners, and the ``strategy`` group
+  sets ``experiment.data`` and ``model.coupling`` (``independent``, ``pooled``, ``dependent``,
+  ``top_k``, ``guarded``).
 """
 
 from dataclasses import dataclass, field
@@ -33,6 +37,7 @@ __all__ = [
     "OptimConfig",
     "ExperimentConfig",
     "PretrainConfig",
+    "FleetConfig",
     "EnvName",
     "Coupling",
     "Method",
@@ -50,6 +55,7 @@ EXPERIMENTS = (
     "target_only",
     "all_agents",
     "most_similar",
+    "fleet",
 )
 
 
@@ -90,6 +96,8 @@ class DataSharing(str, Enum):
     all = "all"
     own = "own"
     most_similar = "most_similar"
+    top_k = "top_k"  # the learner plus the fleet.top_k agents most correlated with it
+    guarded = "guarded"  # all agents where that predicts the learner's newest samples better than its own only
 
 
 @dataclass
@@ -150,7 +158,7 @@ class OptimConfig:
 @dataclass
 class ExperimentConfig:
     name: str = "none"
-    learners: list[int] = field(default_factory=lambda: [0])
+    learners: list[int] | None = field(default_factory=lambda: [0])  # null: every agent
     policies: Policies = Policies.shared
     data: DataSharing = DataSharing.all
     sweep_agent: int | None = None
@@ -167,6 +175,25 @@ class PretrainConfig:
 
 
 @dataclass
+class FleetConfig:
+    """The members of a fleet built from a spread (``+experiment=fleet``; unused while ``size`` is null).
+
+    ``size`` members (agent 0 first): every member has ``env.common`` and ``base``; the first
+    ``size - 1`` (all ``size`` where ``dissimilar`` is null) have ``spread_param`` evenly from
+    ``spread[0]`` to ``spread[1]``; the last one has ``base`` and ``dissimilar`` instead.
+    """
+
+    size: int | None = None
+    spread_param: str = "mass"
+    spread: list[float] = field(default_factory=lambda: [0.5, 2.5])
+    base: dict[str, Any] = field(default_factory=dict)
+    dissimilar: dict[str, Any] | None = None
+    strategy: str = "none"  # the strategy group's name (a label of the rows)
+    top_k: int = 2  # experiment.data=top_k: partners per learner (at most size - 1)
+    select_episodes: int = 1  # top_k: the selection fit sees each agent's newest this many episodes
+
+
+@dataclass
 class Config:
     env: EnvConfig = field(default_factory=EnvConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -174,6 +201,7 @@ class Config:
     optim: OptimConfig = field(default_factory=OptimConfig)
     experiment: ExperimentConfig = field(default_factory=ExperimentConfig)
     pretrain: PretrainConfig = field(default_factory=PretrainConfig)
+    fleet: FleetConfig = field(default_factory=FleetConfig)
     seed: int = 0
     trials: int = 1  # seeds seed ... seed + trials - 1, run side by side in lockstep in one process
     episodes: int = 7  # learned episodes after the random one

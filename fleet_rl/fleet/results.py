@@ -14,6 +14,7 @@ import tempfile
 from pathlib import Path
 
 __all__ = [
+    "MEMBERS_CSV",
     "EPISODE_COLUMNS",
     "SWEEP_COLUMNS",
     "CORRELATION_COLUMNS",
@@ -54,6 +55,7 @@ EPISODES_CSV = "episodes.csv"
 CORRELATIONS_CSV = "correlations.csv"
 MATRICES_JSON = "correlation_matrices.json"
 SELECTION_CSV = "selection.csv"
+MEMBERS_CSV = "members.csv"  # a fleet experiment's members: agent and environment parameters
 STATUS_JSON = "status.json"
 
 
@@ -111,7 +113,8 @@ def write_json(path: str | os.PathLike, obj) -> None:
 def write_results(out_dir: Path, state: dict, sweep: bool) -> None:
     """(Re)write a run's result files from its checkpoint ``state``; they always match the checkpoint."""
     columns = EPISODE_COLUMNS + (SWEEP_COLUMNS if sweep else [])
-    write_csv(out_dir / EPISODES_CSV, state["rows"], columns)
+    extra = {k: None for row in state["rows"] for k in row if k not in columns}  # e.g. a fleet's strategy
+    write_csv(out_dir / EPISODES_CSV, state["rows"], columns + list(extra))
     if sweep:
         write_csv(out_dir / CORRELATIONS_CSV, state["correlation_rows"], CORRELATION_COLUMNS)
     write_json(out_dir / MATRICES_JSON, state["matrices"])

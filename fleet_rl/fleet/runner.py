@@ -17,10 +17,12 @@ from __future__ import annotations
 import copy
 import dataclasses
 import logging
+import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
@@ -41,12 +43,12 @@ from fleet_rl.fleet.checkpoint import (
 from fleet_rl.fleet.config import EXPERIMENTS, Config, DataSharing, Policies
 from fleet_rl.fleet.pretrain import fleet_samples
 from fleet_rl.fleet.provenance import code_version
-from fleet_rl.fleet.results import EPISODES_CSV, write_results
+from fleet_rl.fleet.results import EPISODES_CSV, MEMBERS_CSV, write_csv, write_results
 from fleet_rl.fleet.trial import Seeding, Trial, TrialSetup
 from fleet_rl.pilco.lockstep import lockstep_map
 from fleet_rl.pilco.rollout import check_compiler
 
-__all__ = ["ExperimentPlan", "build_plan", "run_experiment", "trial_setup"]
+__all__ = ["ExperimentPlan", "build_plan", "fleet_members", "run_experiment", "trial_setup"]
 
 log = logging.getLogger(__name__)
 
@@ -101,6 +103,31 @@ def _check_keys(cfg: DictConfig, schema=Config, prefix: str = "") -> None:
             _check_keys(cfg[key], sub, f"{prefix}{key}.")
 
 
+def _configured_agents(cfg: DictConfig) -> list[dict]:
+    return [dict(a) for a in OmegaConf.to_container(cfg.env.agents, resolve=True)]
+
+
+def fleet_members(cfg: DictConfig) -> list[dict]:
+    """The agents' keyword arguments of a fleet built from ``cfg.fleet`` (:class:`~fleet_rl.fleet.config.FleetConfig`).
+
+    Raises:
+        ValueError: one line, for a ``size`` below 1 or a spread that is not two finite numbers.
+    """
+    f = cfg.fleet
+    size = _need_int(f.size, "fleet.size", 1)
+    spread = [float(v) for v in f.spread]
+    if len(spread) != 2 or not all(math.isfinite(v) for v in spread):
+        raise ValueError(f"fleet.spread must be two finite numbers [low, high], got {list(f.spread)}")
+    base = dict(OmegaConf.to_container(f.base, resolve=True))
+    dissimilar = None if f.dissimilar is None else dict(OmegaConf.to_container(f.dissimilar, resolve=True))
+    spread_members = size - (dissimilar is not None)
+    values = np.linspace(spread[0], spread[1], spread_members) if spread_members > 1 else np.array(spread[:1])
+    members = [{**base, f.spread_param: float(round(v, 12))} for v in values[:spread_members]]
+    if dissimilar is not None:
+        members.append({**base, **dissimilar})
+    return members
+
+
 def build_plan(cfg: DictConfig) -> ExperimentPlan:
     """Check ``cfg`` and build its environments; raise a one-line ``ValueError`` naming any problem."""
     _check_keys(cfg)
@@ -125,13 +152,16 @@ def build_plan(cfg: DictConfig) -> ExperimentPlan:
     if cfg.optim.compile:
         check_compiler()
 
-    agents = [dict(a) for a in OmegaConf.to_container(cfg.env.agents, resolve=True)]
+    agents = fleet_members(cfg) if cfg.fleet.size is not None else _configured_agents(cfg)
     n = len(agents)
-    learners = list(exp.learners)
+    learners = list(range(n)) if exp.learners is None else list(exp.learners)
     if not learners or len(set(learners)) != len(learners) or not all(0 <= a < n for a in learners):
         raise ValueError(f"experiment.learners must be distinct agent indices in [0, {n}), got {learners}")
-    if exp.data == DataSharing.most_similar and n < 2:
-        raise ValueError("experiment.data=most_similar needs at least two agents in env.agents")
+    if exp.data in (DataSharing.most_similar, DataSharing.top_k) and n < 2:
+        raise ValueError(f"experiment.data={exp.data.value} needs at least two agents in env.agents")
+    if exp.data == DataSharing.top_k:
+        _need_int(cfg.fleet.top_k, "fleet.top_k", 1)
+        _need_int(cfg.fleet.select_episodes, "fleet.select_episodes", 1)
     fleet_agents = [] if exp.data == DataSharing.own else [a for a in range(n) if a not in learners]
     if fleet_agents:
         _need_int(cfg.pretrain.episodes, "pretrain.episodes", 0)
@@ -204,6 +234,8 @@ def trial_setup(plan: ExperimentPlan, t: int, fixed: dict, seed: int | None = No
     labels = {"experiment": plan.name, "env": plan.base.name, "seed": seed}
     if plan.sweep:
         labels["mass_b"] = float(plan.sweep_values[t])
+    if cfg.fleet.size is not None:
+        labels["strategy"] = str(cfg.fleet.strategy)
     return TrialSetup(
         fleet=plan.trial_fleets[(seed, t)],
         learners=plan.learners,
@@ -217,6 +249,8 @@ def trial_setup(plan: ExperimentPlan, t: int, fixed: dict, seed: int | None = No
         fixed_data=fixed,
         labels=labels,
         progress=cfg.progress,
+        top_k=int(cfg.fleet.top_k),
+        select_episodes=int(cfg.fleet.select_episodes),
     )
 
 
@@ -322,6 +356,9 @@ def _run_locked(cfg: DictConfig, out_dir: Path, plan: ExperimentPlan) -> Path:
             raise ValueError(message) from None
         raise
     csv_path = out_dir / EPISODES_CSV
+    if cfg.fleet.size is not None:  # who the members are: agent index and environment parameters
+        members = [{"agent": i, **p} for i, p in enumerate(plan.base.params)]
+        write_csv(out_dir / MEMBERS_CSV, members, list({k: None for m in members for k in m}))
     _flatten(state)
     if state["finished"]:
         write_results(out_dir, state, plan.sweep)

@@ -3,7 +3,12 @@
 * ``own``: the learner's samples only (target-only PILCO);
 * ``all``: every agent's samples (one pooled process, or a dependent GP over all agents);
 * ``most_similar``: fit a dependent GP over all agents, take the agent with the highest learned
-  correlation with the learner, and learn from the learner's samples plus that agent's.
+  correlation with the learner, and learn from the learner's samples plus that agent's;
+* ``top_k``: the same with the ``k`` most correlated agents, the selection fit seeing only every
+  agent's newest episodes: each learner's model is over ``k + 1`` agents, so a fleet's models cost
+  linearly in its size (a dependent GP over all ``N`` agents costs ``O((N m)^3)`` for ``m`` samples each);
+* ``guarded``: every agent's samples where that predicts the learner's held-out samples better
+  than its own do, else its own (:mod:`fleet_rl.fleet.guard`).
 """
 
 from __future__ import annotations
@@ -13,7 +18,7 @@ import torch
 
 from fleet_rl.fleet.config import DataSharing
 
-__all__ = ["candidate_agents", "correlation_matrix", "most_similar"]
+__all__ = ["candidate_agents", "correlation_matrix", "most_similar", "top_partners"]
 
 
 def candidate_agents(mode: DataSharing, owner: int, available: list[int]) -> tuple[int, ...]:
@@ -36,3 +41,11 @@ def most_similar(corr: np.ndarray, agents: tuple[int, ...], owner: int) -> tuple
     i = agents.index(owner)
     best = max((a for a in agents if a != owner), key=lambda a: (corr[i, agents.index(a)], -a))
     return best, float(corr[i, agents.index(best)])
+
+
+def top_partners(corr: np.ndarray, agents: tuple[int, ...], owner: int, k: int) -> tuple[int, ...]:
+    """The ``min(k, len(agents) - 1)`` agents of ``agents`` other than ``owner`` with the highest
+    ``C[owner, j]`` (ties: lowest id), best first; ``corr`` is ``[A, A]`` in ``agents``' order."""
+    i = agents.index(owner)
+    ranked = sorted((a for a in agents if a != owner), key=lambda a: (-corr[i, agents.index(a)], a))
+    return tuple(ranked[:k])

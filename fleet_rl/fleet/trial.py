@@ -25,7 +25,8 @@ from omegaconf import DictConfig
 from fleet_rl.fleet.agents import FleetEnv
 from fleet_rl.fleet.checkpoint import episodes_from_state, episodes_to_state, rng_state, set_rng_state
 from fleet_rl.fleet.config import Coupling, DataSharing, Policies
-from fleet_rl.fleet.sharing import candidate_agents, correlation_matrix, most_similar
+from fleet_rl.fleet.guard import guard_shares, heldout_log_likelihood, holdout_split
+from fleet_rl.fleet.sharing import candidate_agents, correlation_matrix, most_similar, top_partners
 from fleet_rl.pilco.lockstep import lockstep_map
 from fleet_rl.pilco.loop import Episode, run_episode, transitions
 from fleet_rl.pilco.search import optimise_with_restarts
@@ -83,6 +84,8 @@ class TrialSetup:
         fixed_data: the non-learners' samples (fleet agents' own earlier runs), by agent.
         labels: columns every row carries (``experiment``, ``env``, ``seed``, ...).
         progress: policy-search progress bars (``None``: only on a terminal).
+        top_k: ``data=top_k``: partners per learner (at most all the other agents).
+        select_episodes: ``data=top_k``: the selection fit sees each agent's newest this many episodes.
     """
 
     fleet: FleetEnv
@@ -97,6 +100,8 @@ class TrialSetup:
     fixed_data: dict[int, list[Episode]] = field(default_factory=dict)
     labels: dict = field(default_factory=dict)
     progress: bool | None = None
+    top_k: int = 2
+    select_episodes: int = 1
 
 
 @dataclass
@@ -110,6 +115,7 @@ class _Plan:
     chosen: int | None = None  # most_similar: the agent shared with
     chosen_corr: float | None = None
     terms: object = None  # the owner's predictive terms (computed before the searches run side by side)
+    guard_gain: float | None = None  # guarded: held-out log-density gain of sharing (nats per transition)
 
 
 class Trial:
@@ -151,13 +157,24 @@ class Trial:
     def _available(self) -> list[int]:
         return sorted(a for a in set(self.data) | set(self.setup.fixed_data) if self._samples(a))
 
-    def _fit(self, agents: tuple[int, ...], coupling: Coupling, cache: dict, matrices: list, role: str):
-        """The model over ``agents``' samples (fitted once per episode and choice); records its C."""
-        key = (agents, coupling)
+    def _part(self, agent: int, part: str) -> tuple[torch.Tensor, torch.Tensor]:
+        """``agent``'s transitions: ``all``, its ``newest`` episodes (``select_episodes``), or the
+        ``train`` part of the guard's split (:func:`~fleet_rl.fleet.guard.holdout_split`)."""
+        episodes, spec = self._samples(agent), self.setup.fleet.specs[agent]
+        if part == "newest":
+            return transitions(episodes[-self.setup.select_episodes :], spec)
+        if part == "train":
+            return holdout_split(episodes, spec)[0]
+        return transitions(episodes, spec)
+
+    def _fit(self, agents: tuple[int, ...], coupling: Coupling, cache: dict, matrices: list, role: str, part="all"):
+        """The model over ``agents``' samples (``part`` of them, :meth:`_part`; fitted once per
+        episode and choice); records its C."""
+        key = (agents, coupling, part)
         if key not in cache:
             xs, ys, ts = [], [], []
             for idx, a in enumerate(agents):
-                x, y = transitions(self._samples(a), self.setup.fleet.specs[a])
+                x, y = self._part(a, part)
                 xs.append(x)
                 ys.append(y)
                 ts.append(torch.full((len(x),), idx, dtype=torch.long))
@@ -167,7 +184,8 @@ class Trial:
             seconds = time.perf_counter() - t0
             corr = correlation_matrix(model)
             cache[key] = (model, corr, seconds)
-            self.model_record["|".join(map(str, agents)) + f":{coupling.value}"] = {
+            suffix = "" if part == "all" else f":{part}"
+            self.model_record["|".join(map(str, agents)) + f":{coupling.value}{suffix}"] = {
                 "lengthscales": model.lengthscales.detach().clone(),
                 "signal_variances": model.signal_variances.detach().clone(),
                 "noise_variances": model.noise_variances.detach().clone(),
@@ -190,17 +208,38 @@ class Trial:
         s = self.setup
         coupling = Coupling(s.model.coupling)
         agents = candidate_agents(s.data, owner, self._available())
-        fit_seconds, chosen, chosen_corr = 0.0, None, None
+        fit_seconds, chosen, chosen_corr, gain = 0.0, None, None, None
         if s.data == DataSharing.most_similar:
             # a dependent GP over everyone finds the most correlated agent; then share with it only
             _, corr_all, dt = self._fit(agents, Coupling.dependent, cache, matrices, "select")
             fit_seconds += dt
             chosen, chosen_corr = most_similar(corr_all, agents, owner)
             agents = (owner, chosen)
+        elif s.data == DataSharing.top_k and len(agents) > 1:
+            # a dependent GP over everyone's newest episodes ranks the partners; share with the top k
+            _, corr_all, dt = self._fit(agents, Coupling.dependent, cache, matrices, "select", "newest")
+            fit_seconds += dt
+            agents = tuple(sorted((owner, *top_partners(corr_all, agents, owner, s.top_k))))
+        elif s.data == DataSharing.guarded and len(agents) > 1:
+            gain, dt = self._guard_gain(owner, agents, coupling, cache, matrices)
+            fit_seconds += dt
+            if not guard_shares(gain):
+                agents = (owner,)
         model, corr, dt = self._fit(agents, coupling, cache, matrices, "plan")
         fit_seconds += dt
         terms = model.predictive_terms(agents.index(owner))  # here: the model's caches fill in one thread
-        return _Plan(agents, model, corr, float("nan"), fit_seconds, 0.0, chosen, chosen_corr, terms)
+        plan = _Plan(agents, model, corr, float("nan"), fit_seconds, 0.0, chosen, chosen_corr, terms)
+        plan.guard_gain = gain
+        return plan
+
+    def _guard_gain(self, owner: int, agents: tuple[int, ...], coupling: Coupling, cache: dict, matrices: list):
+        """``(g_owner, fit seconds)``: how much better the shared model predicts ``owner``'s held-out
+        samples than its own model (:mod:`fleet_rl.fleet.guard`)."""
+        shared, _, dt_shared = self._fit(agents, coupling, cache, matrices, "guard", "train")
+        alone, _, dt_alone = self._fit((owner,), coupling, cache, matrices, "guard", "train")
+        x, y = holdout_split(self._samples(owner), self.setup.fleet.specs[owner])[1]
+        gain = heldout_log_likelihood(shared, agents.index(owner), x, y) - heldout_log_likelihood(alone, 0, x, y)
+        return gain, dt_shared + dt_alone
 
     def _search(self, owner: int, policy, plan: _Plan) -> _Plan:
         """Optimise ``owner``'s ``policy`` through ``plan``'s model; the plan with its predicted return."""
@@ -233,6 +272,8 @@ class Trial:
         row = {**self.setup.labels, "agent": agent, "episode": k, "return": ep.ret}
         row.update(predicted_return=None, n_train=0, shared_with=None, correlation=None)
         row.update(fit_seconds=0.0, policy_seconds=0.0)
+        if self.setup.data == DataSharing.guarded:
+            row["guard_gain"] = None if plan is None else plan.guard_gain
         if plan is None:
             return row
         others = [a for a in plan.agents if a != agent]

@@ -1,0 +1,177 @@
+"""The fleet experiment (``+experiment=fleet``): N members learning at once under each strategy.
+
+The five strategies run once each through the real command line (N = 3, a tiny budget, two at a
+time) in a module fixture; the tests check the structure of the models they fitted, the guard's
+choices, and the errors.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from fleet_rl.fleet.cli import CONFIG_DIR
+from fleet_rl.fleet.guard import guard_shares, heldout_log_likelihood, holdout_split
+from fleet_rl.fleet.runner import fleet_members
+from fleet_rl.fleet.sharing import top_partners
+from fleet_rl.models import DependentGP
+
+ROOT = Path(__file__).resolve().parents[1]
+RUN = [sys.executable, str(ROOT / "scripts" / "run.py")]
+STRATEGIES = ["independent", "pooled", "dependent", "top_k", "guarded"]
+TINY = [
+    "+experiment=fleet",
+    "fleet.size=3",
+    "fleet.top_k=1",
+    "episodes=2",
+    "horizon=8",
+    "optim.iterations=2",
+    "optim.restarts=0",
+    "model.fit_iterations=5",
+    "threads=1",
+    "progress=false",
+]
+
+
+@pytest.fixture(scope="module")
+def fleets(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("fleet")
+
+    def run(strategy):
+        out = tmp / strategy
+        command = [*RUN, *TINY, f"strategy={strategy}", f"hydra.run.dir={out}"]
+        proc = subprocess.run(command, capture_output=True, text=True, timeout=600)
+        return strategy, (proc, out)
+
+    with ThreadPoolExecutor(2) as pool:
+        return dict(pool.map(run, STRATEGIES))
+
+
+def _run(fleets, strategy) -> tuple[pd.DataFrame, list[dict]]:
+    proc, out = fleets[strategy]
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rows = pd.read_csv(out / "episodes.csv", dtype={"shared_with": "string"})
+    return rows, json.loads((out / "correlation_matrices.json").read_text())
+
+
+@pytest.mark.parametrize("strategy", STRATEGIES)
+def test_every_member_learns_under_every_strategy(fleets, strategy):
+    rows, _ = _run(fleets, strategy)
+    assert sorted(rows["agent"].unique()) == [0, 1, 2]
+    assert (rows.groupby("agent")["episode"].apply(list) == pd.Series([[0, 1, 2]] * 3)).all()
+    assert (rows["strategy"] == strategy).all() and (rows["experiment"] == "fleet").all()
+    assert np.isfinite(rows["return"]).all()
+    members = pd.read_csv(fleets[strategy][1] / "members.csv")
+    assert members["mass"].tolist() == [0.5, 2.5, 1.0] and members["actuation"].tolist()[2] == -1.0
+
+
+def test_each_strategy_couples_the_members_as_documented(fleets):
+    learned = [r for r in _run(fleets, "independent")[0].itertuples() if r.episode > 0]
+    # independent: every member its own model (C = I across members)
+    assert all(pd.isna(r.shared_with) for r in learned)
+    assert {tuple(m["agents"]) for m in _run(fleets, "independent")[1]} == {(0,), (1,), (2,)}
+    # pooled: one model over everyone, C all-ones
+    pooled = _run(fleets, "pooled")[1]
+    assert {tuple(m["agents"]) for m in pooled} == {(0, 1, 2)}
+    assert all(np.allclose(m["correlation"], np.ones((3, 3))) for m in pooled)
+    # dependent: one model over everyone, C a correlation matrix (symmetric, unit diagonal, PSD)
+    for m in _run(fleets, "dependent")[1]:
+        c = np.array(m["correlation"])
+        assert m["agents"] == [0, 1, 2] and np.allclose(c, c.T) and np.allclose(np.diag(c), 1.0)
+        assert np.linalg.eigvalsh(c).min() > -1e-10
+    # top_k: each member's model is over itself and its k = 1 most correlated members by the selection fit
+    rows, matrices = _run(fleets, "top_k")
+    for episode in (1, 2):
+        select = [m for m in matrices if m["episode"] == episode and m["role"] == "select"]
+        assert len(select) == 1 and select[0]["agents"] == [0, 1, 2]
+        c = np.array(select[0]["correlation"])
+        for agent in range(3):
+            (partner,) = top_partners(c, (0, 1, 2), agent, 1)
+            row = rows[(rows["agent"] == agent) & (rows["episode"] == episode)].iloc[0]
+            assert str(row["shared_with"]) == str(partner)
+
+
+def test_the_guard_shares_exactly_where_the_held_out_gain_is_positive(fleets):
+    rows, matrices = _run(fleets, "guarded")
+    learned = rows[rows["episode"] > 0]
+    assert learned["guard_gain"].notna().all()
+    for r in learned.itertuples():
+        assert pd.isna(r.shared_with) != (r.guard_gain > 0)
+    assert {m["role"] for m in matrices} >= {"guard", "plan"}
+
+
+def _samples(gen, n, f):
+    x = torch.rand(n, 2, generator=gen, dtype=torch.float64) * 4 - 2
+    return x, f(x) + 0.05 * torch.randn(n, 1, generator=gen, dtype=torch.float64)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_guard_chooses_alone_on_data_from_unrelated_dynamics(seed):
+    gen = torch.Generator().manual_seed(seed)
+    own = lambda x: torch.sin(2 * x[:, :1]) + 0.5 * x[:, 1:]  # noqa: E731
+    unrelated = lambda x: torch.cos(3 * x[:, 1:] + 1.0) * x[:, :1]  # noqa: E731
+    xo, yo = _samples(gen, 15, own)
+    xh, yh = _samples(gen, 30, own)  # the learner's held-out samples
+    alone = DependentGP(1).fit(xo, yo, torch.zeros(15, dtype=torch.long))
+    gains = {}
+    for name, f in (("related", own), ("unrelated", unrelated)):
+        xp, yp = _samples(gen, 60, f)
+        agents = torch.cat([torch.zeros(15), torch.ones(60)]).long()
+        shared = DependentGP(2).fit(torch.cat([xo, xp]), torch.cat([yo, yp]), agents)
+        gains[name] = heldout_log_likelihood(shared, 0, xh, yh) - heldout_log_likelihood(alone, 0, xh, yh)
+    assert not guard_shares(gains["unrelated"]) and guard_shares(gains["related"])
+
+
+def test_guard_holds_out_the_newest_episode_or_half_of_the_only_one():
+    from fleet_rl.pilco.loop import Episode
+    from fleet_rl.pilco.rollout import TaskSpec
+
+    spec = TaskSpec.pendulum(1.0, 2.5, 0.5)
+    ep = lambda k: Episode(np.full((7, 2), float(k)), np.zeros((6, 1)), np.zeros(6))  # noqa: E731
+    (x1, _), (h1, _) = holdout_split([ep(0)], spec)
+    assert (len(x1), len(h1)) == (3, 3)
+    (x2, _), (h2, _) = holdout_split([ep(0), ep(1), ep(2)], spec)
+    assert (len(x2), len(h2)) == (12, 6)
+    assert not guard_shares(float("nan")) and not guard_shares(0.0)
+
+
+def _compose(*overrides):
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        return compose("config", overrides=["+experiment=fleet", *overrides])
+
+
+def test_fleet_members_spread_evenly_with_the_dissimilar_member_last():
+    members = fleet_members(_compose())
+    assert len(members) == 8 and [m["mass"] for m in members[:7]] == pytest.approx(np.linspace(0.5, 2.5, 7))
+    assert members[7] == {"mass": 1.0, "actuation": -1.0}
+    plain = fleet_members(_compose("fleet.size=4", "fleet.dissimilar=null", "fleet.spread=[1.0,2.5]"))
+    assert [m["mass"] for m in plain] == [1.0, 1.5, 2.0, 2.5]
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("fleet.size=0", "fleet.size must be an integer >= 1, got 0"),
+        ("strategy=shared_everything", "Could not find 'strategy/shared_everything'"),
+        ("fleet.top_k=0", "fleet.top_k must be an integer >= 1, got 0"),
+        ("fleet.spread=[1.0]", "fleet.spread must be two finite numbers"),
+    ],
+)
+def test_bad_fleet_settings_exit_with_one_line_before_any_compute(tmp_path, override, message):
+    extra = ["strategy=top_k"] if override.startswith("fleet.top_k") else []
+    out = tmp_path / "run"
+    command = [*RUN, *TINY, *extra, override, f"hydra.run.dir={out}"]
+    proc = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], proc.stderr
+    assert not (out / "episodes.csv").exists() and not (out / "checkpoint.pt").exists()
