@@ -4,6 +4,7 @@ python scripts/bench.py fit        # dependent-GP fit: 5 agents, 4 outputs, 1,50
 python scripts/bench.py moments    # moment matching and rollouts, n in {100, 400, 1600}, vs TorchRL
 python scripts/bench.py batch      # pendulum rollouts: one start distribution against a batch of 10
 python scripts/bench.py trial      # target-only PILCO, 10 seeds: one lockstep process against 10 runs
+python scripts/bench.py fleet      # +experiment=fleet, N = 1 ... 32 members: wall time per episode, peak memory
 python scripts/bench.py search     # policy search, eager against compiled, from perturbed starts of one search problem
 python scripts/bench.py precision  # rounding error of one search problem's expected return (threads, compile, order)
 python scripts/bench.py ridge RUN_DIR ...  # plain FITC against FITC with the ridge on a run's checkpointed problem
@@ -748,6 +749,86 @@ def bench_trial(args) -> None:
     print("  mean return per episode: " + " ".join(f"{v:.1f}" for v in mean))
 
 
+def _run_measured(overrides: list[str]) -> tuple[float, float]:
+    """``(wall seconds, peak resident set in MiB)`` of one ``scripts/run.py`` process; raises if it fails."""
+    import os
+    import subprocess
+    import sys
+
+    t0 = time.perf_counter()
+    command = [sys.executable, str(Path(__file__).parent / "run.py"), *overrides]
+    proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    err = proc.stderr.read()
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(overrides)} failed: {err.strip().splitlines()[-1:]}")
+    return time.perf_counter() - t0, usage.ru_maxrss / 1024  # ru_maxrss: KiB on Linux
+
+
+def _learned_episode_seconds(run_dir: Path, episodes: int) -> float:
+    """Wall seconds per learned episode: from the log line of episode 0 to that of the last, over ``episodes``."""
+    import datetime
+    import re
+
+    stamps = {}
+    for line in (run_dir / "fleet_rl.log").read_text().splitlines():
+        m = re.match(r"\[([0-9-]+ [0-9:,]+)\].* episode (\d+)/\d+:", line)
+        if m:
+            stamps[int(m.group(2))] = datetime.datetime.strptime(m.group(1), "%Y-%m-%d %H:%M:%S,%f")
+    return (stamps[episodes] - stamps[0]).total_seconds() / episodes
+
+
+def bench_fleet(args) -> None:
+    """``+experiment=fleet`` for each fleet size and strategy, each in a fresh process (one thread):
+    wall time per learned fleet episode and per member-episode, and the process's peak memory;
+    beside them, one single-agent run (``fleet.size=1``, the 1.0 kg member, ``strategy=independent``)
+    and N times its time per episode, i.e. N single-agent runs one after another."""
+    import tempfile
+
+    base = ["+experiment=fleet", f"episodes={args.episodes}", f"threads={args.threads}", "progress=false"]
+    base += list(args.overrides)
+    print(
+        f"fleet: pendulum, 1 random + {args.episodes} learned episode(s), {args.threads} thread(s), "
+        f"{torch.__version__}; {' '.join(args.overrides) or 'default budget'}"
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        single = Path(tmp) / "single"
+        one = ["fleet.size=1", "fleet.dissimilar=null", "fleet.spread=[1.0,1.0]", "strategy=independent"]
+        wall, rss = _run_measured([*base, *one, f"hydra.run.dir={single}"])
+        alone = _learned_episode_seconds(single, args.episodes)
+        print(f"  single-agent run: {alone:.1f} s per episode, peak {rss:.0f} MiB (process {wall:.0f} s)")
+        print("  strategy      N   s/episode  s/member-episode  x single  peak MiB  N single runs s/episode")
+        rows = []
+        for strategy in args.strategies:
+            for n in args.sizes:
+                out = Path(tmp) / f"{strategy}_{n}"
+                over = [f"fleet.size={n}", f"strategy={strategy}", f"hydra.run.dir={out}"]
+                wall, peak = _run_measured([*base, *over])
+                per = _learned_episode_seconds(out, args.episodes)
+                rows.append(
+                    {
+                        "strategy": strategy,
+                        "size": n,
+                        "s_per_episode": per,
+                        "s_per_member_episode": per / n,
+                        "ratio_to_single": per / n / alone,
+                        "peak_mib": peak,
+                        "single_s_per_episode": alone,
+                        "single_peak_mib": rss,
+                    }
+                )
+                print(
+                    f"  {strategy:<11} {n:>3} {per:>11.1f} {per / n:>17.2f} {per / n / alone:>9.2f} "
+                    f"{peak:>9.0f} {n * alone:>24.1f}",
+                    flush=True,
+                )
+                if args.csv:  # after every size, so that a stopped benchmark keeps what it measured
+                    import pandas as pd
+
+                    pd.DataFrame(rows).to_csv(args.csv, index=False)
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="cmd", required=True)
@@ -805,6 +886,14 @@ def main(argv=None) -> None:
     p.add_argument("--out", default=None, help="keep the run directories here (default: a temporary directory)")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="more overrides for both")
     p.set_defaults(func=bench_trial)
+    p = sub.add_parser("fleet", help="+experiment=fleet: wall time per fleet episode and peak memory against N")
+    p.add_argument("--sizes", type=int, nargs="+", default=[2, 4, 8, 16, 32])
+    p.add_argument("--strategies", nargs="+", default=["independent", "top_k", "dependent"])
+    p.add_argument("--episodes", type=int, default=1, help="learned episodes after the random one")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--csv", default=None, help="also write the table here (fleet_report reads it)")
+    p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="more overrides for every run")
+    p.set_defaults(func=bench_fleet)
     p = sub.add_parser("search", help="policy search outcomes: eager against compiled rollouts")
     p.add_argument("--experiment", default="dependent_gp")
     p.add_argument("--seed", type=int, default=0)

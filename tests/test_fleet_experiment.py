@@ -1,8 +1,8 @@
 """The fleet experiment (``+experiment=fleet``): N members learning at once under each strategy.
 
-The five strategies run once each through the real command line (N = 3, a tiny budget, two at a
-time) in a module fixture; the tests check the structure of the models they fitted, the guard's
-choices, and the errors.
+The five strategies run through the real command line (``scripts/fleet.py``: N = 3, 2 trials, a
+tiny budget, two runs at a time) in a module fixture; the tests check the structure of the models
+they fitted, the guard's choices, the report, and the errors.
 """
 
 from __future__ import annotations
@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +19,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from fleet_rl.fleet.cli import CONFIG_DIR
+from fleet_rl.fleet.fleet_report import _claims_scale
 from fleet_rl.fleet.guard import guard_shares, heldout_log_likelihood, holdout_split
 from fleet_rl.fleet.runner import fleet_members
 from fleet_rl.fleet.sharing import top_partners
@@ -29,7 +29,6 @@ ROOT = Path(__file__).resolve().parents[1]
 RUN = [sys.executable, str(ROOT / "scripts" / "run.py")]
 STRATEGIES = ["independent", "pooled", "dependent", "top_k", "guarded"]
 TINY = [
-    "+experiment=fleet",
     "fleet.size=3",
     "fleet.top_k=1",
     "episodes=2",
@@ -44,21 +43,16 @@ TINY = [
 
 @pytest.fixture(scope="module")
 def fleets(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("fleet")
-
-    def run(strategy):
-        out = tmp / strategy
-        command = [*RUN, *TINY, f"strategy={strategy}", f"hydra.run.dir={out}"]
-        proc = subprocess.run(command, capture_output=True, text=True, timeout=600)
-        return strategy, (proc, out)
-
-    with ThreadPoolExecutor(2) as pool:
-        return dict(pool.map(run, STRATEGIES))
+    """``scripts/fleet.py`` at a tiny budget: every strategy, 2 trials of N = 3, two runs at a time."""
+    out = tmp_path_factory.mktemp("fleet")
+    command = [sys.executable, str(ROOT / "scripts" / "fleet.py"), "--trials", "2", "--out", str(out), *TINY]
+    proc = subprocess.run(command, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return out
 
 
 def _run(fleets, strategy) -> tuple[pd.DataFrame, list[dict]]:
-    proc, out = fleets[strategy]
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = fleets / "runs" / strategy
     rows = pd.read_csv(out / "episodes.csv", dtype={"shared_with": "string"})
     return rows, json.loads((out / "correlation_matrices.json").read_text())
 
@@ -66,11 +60,12 @@ def _run(fleets, strategy) -> tuple[pd.DataFrame, list[dict]]:
 @pytest.mark.parametrize("strategy", STRATEGIES)
 def test_every_member_learns_under_every_strategy(fleets, strategy):
     rows, _ = _run(fleets, strategy)
-    assert sorted(rows["agent"].unique()) == [0, 1, 2]
-    assert (rows.groupby("agent")["episode"].apply(list) == pd.Series([[0, 1, 2]] * 3)).all()
+    assert sorted(rows["agent"].unique()) == [0, 1, 2] and sorted(rows["seed"].unique()) == [0, 1]
+    for _, part in rows.groupby(["seed", "agent"]):
+        assert part["episode"].tolist() == [0, 1, 2]
     assert (rows["strategy"] == strategy).all() and (rows["experiment"] == "fleet").all()
     assert np.isfinite(rows["return"]).all()
-    members = pd.read_csv(fleets[strategy][1] / "members.csv")
+    members = pd.read_csv(fleets / "runs" / strategy / "members.csv")
     assert members["mass"].tolist() == [0.5, 2.5, 1.0] and members["actuation"].tolist()[2] == -1.0
 
 
@@ -90,13 +85,13 @@ def test_each_strategy_couples_the_members_as_documented(fleets):
         assert np.linalg.eigvalsh(c).min() > -1e-10
     # top_k: each member's model is over itself and its k = 1 most correlated members by the selection fit
     rows, matrices = _run(fleets, "top_k")
-    for episode in (1, 2):
-        select = [m for m in matrices if m["episode"] == episode and m["role"] == "select"]
+    for (seed, episode), _ in rows[rows["episode"] > 0].groupby(["seed", "episode"]):
+        select = [m for m in matrices if (m["seed"], m["episode"], m["role"]) == (seed, episode, "select")]
         assert len(select) == 1 and select[0]["agents"] == [0, 1, 2]
         c = np.array(select[0]["correlation"])
         for agent in range(3):
             (partner,) = top_partners(c, (0, 1, 2), agent, 1)
-            row = rows[(rows["agent"] == agent) & (rows["episode"] == episode)].iloc[0]
+            row = rows[(rows["seed"] == seed) & (rows["agent"] == agent) & (rows["episode"] == episode)].iloc[0]
             assert str(row["shared_with"]) == str(partner)
 
 
@@ -107,6 +102,38 @@ def test_the_guard_shares_exactly_where_the_held_out_gain_is_positive(fleets):
     for r in learned.itertuples():
         assert pd.isna(r.shared_with) != (r.guard_gain > 0)
     assert {m["role"] for m in matrices} >= {"guard", "plan"}
+
+
+def test_the_fleet_command_writes_tables_figures_and_claims(fleets):
+    for name in ["fleet_episodes.csv", "fleet_returns.csv", "fleet_members.csv", "fleet_returns.png"]:
+        assert (fleets / name).exists(), name
+    assert (fleets / "fleet_correlation.png").exists()
+    table = pd.read_csv(fleets / "fleet_returns.csv")
+    assert set(table["strategy"]) == set(STRATEGIES) and (table["n"] == 2).all()
+    claims = (fleets / "fleet_claims.md").read_text()
+    assert "sharing helps" in claims and "the guard protects" in claims and "member 2 is the dissimilar one" in claims
+    record = json.loads((fleets / "fleet_runs.json").read_text())
+    assert record["trials"] == 2 and record["wall_seconds"] > 0
+
+
+def test_scale_claims_follow_their_rules():
+    def bench(ratio, slope):
+        sizes = np.array([2, 4, 8, 16])
+        return pd.DataFrame(
+            {
+                "strategy": "top_k",
+                "size": sizes,
+                "ratio_to_single": ratio,
+                "peak_mib": 300 + 10 * sizes.astype(float) ** slope,
+                "single_peak_mib": 300.0,
+            }
+        )
+
+    ok_time, ok_memory = _claims_scale(bench(1.5, 1.0))
+    assert ok_time.endswith("**holds** |") and ok_memory.endswith("**holds** |")
+    slow, superlinear = _claims_scale(bench(2.5, 2.0))
+    assert slow.endswith("**fails** |") and superlinear.endswith("**fails** |")
+    assert all(r.endswith("not measured |") for r in _claims_scale(None))
 
 
 def _samples(gen, n, f):
@@ -169,7 +196,7 @@ def test_fleet_members_spread_evenly_with_the_dissimilar_member_last():
 def test_bad_fleet_settings_exit_with_one_line_before_any_compute(tmp_path, override, message):
     extra = ["strategy=top_k"] if override.startswith("fleet.top_k") else []
     out = tmp_path / "run"
-    command = [*RUN, *TINY, *extra, override, f"hydra.run.dir={out}"]
+    command = [*RUN, "+experiment=fleet", *TINY, *extra, override, f"hydra.run.dir={out}"]
     proc = subprocess.run(command, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()

@@ -36,7 +36,7 @@ from fleet_rl.fleet.config import EXPERIMENTS
 from fleet_rl.fleet.plots import make_figures
 from fleet_rl.fleet.results import atomic_write_text
 
-__all__ = ["FIGURES", "QUICK", "RECORD_JSON", "CLAIMS_MD", "reproduce", "main"]
+__all__ = ["FIGURES", "QUICK", "RECORD_JSON", "CLAIMS_MD", "reproduce", "run_commands", "main"]
 
 log = logging.getLogger(__name__)
 
@@ -96,8 +96,9 @@ def _log_name(key: str) -> str:
     return key.replace("/", "_") + ".txt"
 
 
-def _run_figure(names: list[str], commands: dict[str, list[str]], logs: Path, jobs: int, bar: tqdm) -> None:
-    """Run the experiments ``names`` at most ``jobs`` at a time; raise on the first that fails."""
+def run_commands(names: list[str], commands: dict[str, list[str]], logs: Path, jobs: int, bar: tqdm) -> None:
+    """Run ``commands[name]`` for each of ``names``, at most ``jobs`` at a time, each logging to
+    ``logs/<name>.txt``; raise on the first that fails (the others are stopped, to resume later)."""
     logs.mkdir(parents=True, exist_ok=True)
     pending, running = list(names), {}
     try:
@@ -184,7 +185,7 @@ def reproduce(
             log.info("%s: %s", fig, ", ".join(FIGURES[fig]))
             t0 = time.perf_counter()
             try:
-                _run_figure(keys[fig], commands, out / "logs", jobs, bar)
+                run_commands(keys[fig], commands, out / "logs", jobs, bar)
             finally:
                 entry["wall_seconds"] += time.perf_counter() - t0
                 atomic_write_text(record_path, json.dumps(record, indent=1) + "\n")

@@ -1,0 +1,236 @@
+"""Results of the fleet experiment (``+experiment=fleet``): tables, figures and ``fleet_claims.md``.
+
+:func:`fleet_report` reads every fleet run below a directory (one run per strategy, ``trials``
+seeds each) and writes
+
+* ``fleet_episodes.csv``: every member's rows of every run;
+* ``fleet_returns.csv``: per strategy and episode, the fleet-mean return (the mean over members)
+  over trials: ``n``, ``mean`` and the 95% CI half width ``ci95``;
+* ``fleet_members.csv``: per strategy and member, the member's area under its return curve (its
+  total return over the learned episodes) over trials;
+* ``fleet_returns.png`` (fleet-mean return per episode, 95% CIs) and ``fleet_correlation.png``
+  (the ``dependent`` strategy's learned ``[N, N]`` C at the last episode, mean over trials);
+* ``fleet_claims.md``: the issue's targets, each measured and given a verdict by a stated rule:
+
+  1. *sharing helps*: ``dependent``'s fleet-mean area under the return curve is higher than
+     ``independent``'s with a two-sided paired t-test over trials, p < 0.05;
+  2. *the guard protects*: no member's area under ``guarded`` is lower than under ``independent``
+     with paired p < 0.05 (every member tested, the dissimilar one included);
+  3. *scale in time* (from ``bench.py fleet --csv``): at N = 8 the wall time per member-episode is
+     at most twice the single-agent run's;
+  4. *scale in memory* (the same file): the peak memory above the single-agent run's grows at most
+     linearly in N (least-squares slope of its logarithm against log N at most 1.1).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
+from scipy import stats
+
+from fleet_rl.fleet.claims import ALPHA
+from fleet_rl.fleet.plots import ci95
+from fleet_rl.fleet.results import MATRICES_JSON, MEMBERS_CSV, atomic_write_text
+
+__all__ = ["STRATEGIES", "FLEET_CLAIMS_MD", "load_fleet_runs", "area_under_curve", "fleet_report"]
+
+STRATEGIES = ("independent", "pooled", "dependent", "top_k", "guarded")
+FLEET_CLAIMS_MD = "fleet_claims.md"
+TIME_FACTOR = 2.0  # target: per member-episode at N = 8 at most this times the single-agent run's
+MEMORY_SLOPE = 1.1  # "at most linear": log-log slope of the extra peak memory against N, with slack
+
+
+def load_fleet_runs(root: str | Path) -> tuple[pd.DataFrame, list[dict], pd.DataFrame | None]:
+    """``(rows, matrices, members)`` of every fleet run below ``root`` (``episodes.csv`` whose
+    experiment is ``fleet``): every member's rows, the runs' correlation matrices (with their
+    ``strategy``) and the members' parameters (``members.csv`` of the first run)."""
+    frames, matrices, members = [], [], None
+    for csv in sorted(Path(root).rglob("episodes.csv")):
+        df = pd.read_csv(csv, dtype={"shared_with": "string"})
+        if df.empty or "strategy" not in df or not (df["experiment"] == "fleet").all():
+            continue
+        frames.append(df)
+        strategy = str(df["strategy"].iloc[0])
+        if (csv.parent / MATRICES_JSON).exists():
+            matrices += [{**m, "strategy": strategy} for m in json.loads((csv.parent / MATRICES_JSON).read_text())]
+        if members is None and (csv.parent / MEMBERS_CSV).exists():
+            members = pd.read_csv(csv.parent / MEMBERS_CSV)
+    if not frames:
+        raise ValueError(f"no fleet runs (episodes.csv of +experiment=fleet) below {root}")
+    return pd.concat(frames, ignore_index=True), matrices, members
+
+
+def area_under_curve(df: pd.DataFrame) -> pd.DataFrame:
+    """Each trial's and member's total return over the learned episodes: ``[strategy, seed, agent, auc]``."""
+    learned = df[df["episode"] >= 1]
+    return learned.groupby(["strategy", "seed", "agent"])["return"].sum().rename("auc").reset_index()
+
+
+def _summary(values: pd.Series) -> dict:
+    return {"n": int(values.size), "mean": float(values.mean()), "ci95": ci95(values)}
+
+
+def _paired(a: pd.Series, b: pd.Series) -> tuple[int, float, float]:
+    """``(pairs, mean a - b, two-sided paired t-test p)`` over the seeds both have."""
+    both = pd.concat([a.rename("a"), b.rename("b")], axis=1).dropna()
+    if len(both) < 2:
+        return len(both), math.nan, math.nan
+    diff = both["a"] - both["b"]
+    p = float(stats.ttest_rel(both["a"], both["b"]).pvalue) if diff.std() > 0 else (0.0 if diff.mean() else 1.0)
+    return len(both), float(diff.mean()), p
+
+
+def _fmt(mean: float, half: float) -> str:
+    return f"{mean:.2f} ± " + ("n/a" if math.isnan(half) else f"{half:.2f}")
+
+
+def _p(p: float) -> str:
+    return "n/a" if math.isnan(p) else (f"{p:.2g}" if p < 0.001 else f"{p:.3f}")
+
+
+def _verdict(ok: bool | None) -> str:
+    return "not measured" if ok is None else ("**holds**" if ok else "**fails**")
+
+
+def _claim_sharing(fleet_auc: pd.DataFrame) -> str:
+    if not {"dependent", "independent"} <= set(fleet_auc.columns):
+        return "| sharing helps: dependent > independent (fleet-mean area, paired p < 0.05) | not run | not measured |"
+    n, diff, p = _paired(fleet_auc["dependent"], fleet_auc["independent"])
+    dep, ind = fleet_auc["dependent"].dropna(), fleet_auc["independent"].dropna()
+    ours = (
+        f"fleet-mean area under the return curve ({n} trials): dependent {_fmt(dep.mean(), ci95(dep))}, "
+        f"independent {_fmt(ind.mean(), ci95(ind))}; difference {diff:.2f} (paired p = {_p(p)})"
+    )
+    ok = n >= 2 and diff > 0 and p < ALPHA
+    return f"| sharing helps: dependent > independent (fleet-mean area, paired p < 0.05) | {ours} | {_verdict(ok)} |"
+
+
+def _claim_guard(auc: pd.DataFrame, members: pd.DataFrame | None) -> str:
+    rule = "the guard protects: no member significantly worse under guarded than independent"
+    have = set(auc["strategy"])
+    if not {"guarded", "independent"} <= have:
+        return f"| {rule} | not run | not measured |"
+    parts, worse = [], []
+    for agent, part in auc.groupby("agent"):
+        t = part.pivot(index="seed", columns="strategy", values="auc")
+        n, diff, p = _paired(t["guarded"], t["independent"])
+        if n >= 2 and diff < 0 and p < ALPHA:
+            worse.append(int(agent))
+        parts.append(f"{agent}: {diff:+.2f} (p = {_p(p)})")
+    name = ""
+    if members is not None and "actuation" in members:
+        odd = members.index[members["actuation"].fillna(1.0) != 1.0].tolist()
+        name = f"; member {', '.join(map(str, odd))} is the dissimilar one" if odd else ""
+    ours = f"guarded − independent area per member: {'; '.join(parts)}{name}; significantly worse: {worse or 'none'}"
+    return f"| {rule} | {ours} | {_verdict(not worse)} |"
+
+
+def _claims_scale(bench: pd.DataFrame | None) -> list[str]:
+    time_rule = f"scale in time: per member-episode at N = 8 ≤ {TIME_FACTOR:g}× the single-agent run's"
+    memory_rule = "scale in memory: peak memory grows at most linearly in N (log-log slope ≤ 1.1)"
+    if bench is None or bench.empty:
+        return [f"| {time_rule} | not measured | not measured |", f"| {memory_rule} | not measured | not measured |"]
+    rows = []
+    eight = bench[bench["size"] == 8]
+    parts = [f"{r.strategy} {r.ratio_to_single:.2f}×" for r in eight.itertuples()]
+    ok = bool((eight["ratio_to_single"] <= TIME_FACTOR).all()) if len(eight) else None
+    rows.append(f"| {time_rule} | {', '.join(parts) or 'N = 8 not in the benchmark'} | {_verdict(ok)} |")
+    slopes = []
+    for strategy, part in bench.groupby("strategy", sort=False):
+        extra = part["peak_mib"] - part["single_peak_mib"]
+        ok_rows = part[extra > 0]
+        if len(ok_rows) >= 2:
+            slope = float(np.polyfit(np.log(ok_rows["size"]), np.log(extra[extra > 0]), 1)[0])
+            slopes.append((strategy, slope))
+    text = ", ".join(f"{s} slope {v:.2f}" for s, v in slopes) or "too few sizes"
+    verdict = _verdict(all(v <= MEMORY_SLOPE for _, v in slopes) if slopes else None)
+    rows.append(f"| {memory_rule} | {text} | {verdict} |")
+    return rows
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    FigureCanvasAgg(fig)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    return path
+
+
+def _plot_returns(table: pd.DataFrame, path: Path, size: int) -> Path:
+    fig = Figure(figsize=(6.5, 4.0))
+    ax = fig.add_subplot()
+    for strategy in [s for s in STRATEGIES if s in set(table["strategy"])]:
+        t = table[table["strategy"] == strategy].sort_values("episode")
+        ax.plot(t["episode"], t["mean"], marker="o", label=f"{strategy} (n={t['n'].min()})")
+        ax.fill_between(t["episode"], t["mean"] - t["ci95"], t["mean"] + t["ci95"], alpha=0.15)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("episode (0 = random)")
+    ax.set_ylabel("fleet-mean return (mean over members)")
+    ax.set_title(f"Pendulum fleet of {size} members learning at once (95% CI over trials)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    return _save(fig, path)
+
+
+def _plot_correlation(matrices: list[dict], path: Path) -> Path | None:
+    plans = [m for m in matrices if m["strategy"] == "dependent" and m["role"] == "plan"]
+    if not plans:
+        return None
+    last = max(m["episode"] for m in plans)
+    c = np.mean([np.asarray(m["correlation"]) for m in plans if m["episode"] == last], axis=0)
+    fig = Figure(figsize=(4.8, 4.0))
+    ax = fig.add_subplot()
+    im = ax.imshow(c, vmin=-1.0, vmax=1.0, cmap="RdBu_r")
+    fig.colorbar(im, ax=ax, label="learned correlation")
+    ax.set_xlabel("member")
+    ax.set_ylabel("member")
+    ax.set_title(f"dependent: C at episode {last} (mean over trials)")
+    return _save(fig, path)
+
+
+def fleet_report(root: str | Path, out: str | Path | None = None, bench_csv: str | Path | None = None) -> Path:
+    """Write the fleet results of the runs below ``root`` into ``out`` (default ``root``); return
+    the path of ``fleet_claims.md``. ``bench_csv``: ``bench.py fleet --csv`` output, for the scale claims."""
+    out = Path(out or root)
+    out.mkdir(parents=True, exist_ok=True)
+    df, matrices, members = load_fleet_runs(root)
+    df.to_csv(out / "fleet_episodes.csv", index=False)
+    fleet_mean = df.groupby(["strategy", "seed", "episode"])["return"].mean().rename("fleet_mean").reset_index()
+    g = fleet_mean.groupby(["strategy", "episode"])["fleet_mean"]
+    table = pd.DataFrame({"n": g.size(), "mean": g.mean(), "ci95": g.agg(ci95)}).reset_index()
+    table.to_csv(out / "fleet_returns.csv", index=False)
+    auc = area_under_curve(df)
+    per_member = auc.groupby(["strategy", "agent"])["auc"].apply(lambda v: pd.Series(_summary(v))).unstack()
+    per_member.reset_index().to_csv(out / "fleet_members.csv", index=False)
+    size = int(df["agent"].max()) + 1
+    _plot_returns(table, out / "fleet_returns.png", size)
+    _plot_correlation(matrices, out / "fleet_correlation.png")
+
+    fleet_auc = auc.groupby(["strategy", "seed"])["auc"].mean().unstack("strategy")
+    bench = pd.read_csv(bench_csv) if bench_csv is not None and Path(bench_csv).exists() else None
+    area = ", ".join(
+        f"{s} {_fmt(fleet_auc[s].dropna().mean(), ci95(fleet_auc[s].dropna()))}" for s in STRATEGIES if s in fleet_auc
+    )
+    lines = [
+        f"# The fleet experiment: {size} pendulum members learning at once",
+        "",
+        "Generated by `fleet_rl.fleet.fleet_report` from the runs' CSVs; not edited by hand. Rules: the module's",
+        "docstring. Area = a member's total return over the learned episodes; fleet-mean area = its mean over members.",
+        "",
+        f"Fleet-mean area (mean ± 95% CI over trials): {area}.",
+        "",
+        "| target | ours | verdict |",
+        "|---|---|---|",
+        _claim_sharing(fleet_auc),
+        _claim_guard(auc, members),
+        *_claims_scale(bench),
+        "",
+    ]
+    claims = out / FLEET_CLAIMS_MD
+    atomic_write_text(claims, "\n".join(lines))
+    return claims

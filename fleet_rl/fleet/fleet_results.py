@@ -1,0 +1,120 @@
+"""The fleet experiment's results in one command: every strategy's run, then ``fleet_claims.md``.
+
+``python scripts/fleet.py`` runs ``+experiment=fleet`` once per strategy (seeds 0 ... trials - 1 in
+lockstep, one thread each, ``jobs`` strategies at a time) into ``OUT/runs/<strategy>``, each logging
+to ``OUT/logs/<strategy>.txt``, and then writes the tables, figures and ``fleet_claims.md``
+(:func:`~fleet_rl.fleet.fleet_report.fleet_report`) into ``OUT``. Rerunning the command continues
+every run from its last finished episode and skips finished ones; ``OUT/fleet_runs.json`` records
+the command and each strategy's wall time, summed over the invocations that ran it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import shlex
+import signal
+import sys
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+from fleet_rl.fleet.fleet_report import STRATEGIES, fleet_report
+from fleet_rl.fleet.reproduce import run_commands
+from fleet_rl.fleet.results import atomic_write_text
+
+__all__ = ["RECORD_JSON", "run_fleet", "main"]
+
+RECORD_JSON = "fleet_runs.json"
+_RUN_PY = Path(__file__).resolve().parents[2] / "scripts" / "run.py"
+
+
+def run_fleet(
+    out: str | Path,
+    trials: int = 10,
+    jobs: int = 2,
+    strategies: list[str] | None = None,
+    overrides: list[str] | None = None,
+    bench_csv: str | Path | None = None,
+    command: str = "python scripts/fleet.py",
+) -> Path:
+    """Run (or continue) every strategy's fleet run into ``out``; return the path of ``fleet_claims.md``.
+
+    Raises:
+        ValueError: a bad argument (before anything runs).
+        RuntimeError: a run failed (its log is named).
+    """
+    strategies = list(STRATEGIES) if strategies is None else list(strategies)
+    if trials < 1 or jobs < 1:
+        raise ValueError(f"trials and jobs must be at least 1, got trials={trials}, jobs={jobs}")
+    unknown = [s for s in strategies if s not in STRATEGIES]
+    if unknown or not strategies:
+        raise ValueError(f"unknown strategy {unknown or strategies}: choose from {list(STRATEGIES)}")
+    out = Path(out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    record_path = out / RECORD_JSON
+    record = json.loads(record_path.read_text()) if record_path.exists() else {}
+    record.update(command=command, jobs=jobs, trials=trials)
+    record.setdefault("wall_seconds", 0.0)
+    commands = {
+        s: [
+            sys.executable,
+            str(_RUN_PY),
+            "+experiment=fleet",
+            f"strategy={s}",
+            "seed=0",
+            f"trials={trials}",
+            "threads=1",
+            "progress=false",
+            f"hydra.run.dir={out / 'runs' / s}",
+            *(overrides or []),
+        ]
+        for s in strategies
+    }
+    t0 = time.perf_counter()
+    try:
+        with tqdm(total=len(strategies), desc="fleet", unit="run") as bar:
+            run_commands(strategies, commands, out / "logs", jobs, bar)
+    finally:
+        record["wall_seconds"] += time.perf_counter() - t0
+        atomic_write_text(record_path, json.dumps(record, indent=1) + "\n")
+    return fleet_report(out / "runs", out, bench_csv)
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of ``scripts/fleet.py``."""
+    parser = argparse.ArgumentParser(
+        prog="fleet.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="Hydra overrides for every run")
+    parser.add_argument("--trials", type=int, default=10, help="seeds per strategy (default 10)")
+    parser.add_argument("--jobs", type=int, default=2, help="strategies run at the same time (default 2)")
+    parser.add_argument("--strategy", action="append", choices=list(STRATEGIES), help="only this one (repeatable)")
+    parser.add_argument(
+        "--bench-csv", type=Path, default=None, help="bench.py fleet --csv output, for the scale claims"
+    )
+    parser.add_argument(
+        "--out", type=Path, default=Path("results/fleet"), help="output directory (default results/fleet)"
+    )
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    command = "python scripts/fleet.py " + shlex.join(argv if argv is not None else sys.argv[1:])
+    signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        claims = run_fleet(
+            args.out, args.trials, args.jobs, args.strategy, args.overrides, args.bench_csv, command.strip()
+        )
+    except (ValueError, RuntimeError) as err:
+        print(f"fleet: error: {err}", file=sys.stderr)
+        sys.exit(2 if isinstance(err, ValueError) else 1)
+    except KeyboardInterrupt:
+        print("fleet: stopped; rerun the same command to continue", file=sys.stderr)
+        sys.exit(130)
+    print(claims.read_text())
+    print(claims)
