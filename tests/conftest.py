@@ -1,28 +1,16 @@
 import json
-import os
 from pathlib import Path
 
-import pytest
 import torch
 
 from fleet_rl.models.simulate import sample_icm
 
-# pilco-matlab's outputs on fixed inputs: ../shared/vectors beside the checkout (FLEET_RL_VECTORS overrides)
-VECTORS = Path(
-    os.environ.get(
-        "FLEET_RL_VECTORS",
-        Path(__file__).resolve().parents[2] / "shared" / "vectors" / "pilco_reference_vectors.json",
-    )
-)
+# pilco-matlab's outputs on fixed inputs (v0.9 under GNU Octave 7.3; tests/data/README.md)
+VECTORS = Path(__file__).resolve().parent / "data" / "pilco_reference_vectors.json"
 
 
 def reference_vectors(section: str) -> dict:
-    """One section of the reference vectors; skipped where they are missing, a failure under CI."""
-    if not VECTORS.exists():
-        message = f"reference vectors not found at {VECTORS} (set FLEET_RL_VECTORS)"
-        if os.environ.get("CI"):
-            pytest.fail(message)
-        pytest.skip(message)
+    """One section of the reference vectors (``tests/data/pilco_reference_vectors.json``)."""
     return json.loads(VECTORS.read_text())[section]
 
 
