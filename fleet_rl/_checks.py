@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from enum import Enum
 
 import torch
 
@@ -51,6 +52,15 @@ def non_negative(value, name: str) -> float:
     if not math.isfinite(v) or v < 0:
         raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
     return v
+
+
+def one_of(value, options: type[Enum], name: str) -> str:
+    """The plain string value of ``value`` (a string or a member of the ``options`` enum), raising
+    unless it names one of the ``options``."""
+    try:
+        return options(getattr(value, "value", value)).value
+    except ValueError:
+        raise ValueError(f"{name} must be one of {[o.value for o in options]}, got {value!r}") from None
 
 
 def finite_nonzero(value, name: str) -> float:

@@ -226,43 +226,6 @@ def test_compute_time_counts_each_plan_once(tmp_path):
         compute_time([root], [tmp_path / "no_cache"])
 
 
-def test_config_couplings_are_the_models():
-    from fleet_rl.fleet.config import Coupling
-    from fleet_rl.models.dependent_gp import COUPLINGS
-
-    assert [c.value for c in Coupling] == list(COUPLINGS)
-
-
-def test_config_enums_list_what_the_library_accepts():
-    from fleet_rl.fleet.config import Method, PolicyForm
-    from fleet_rl.pilco.policy import FORMS
-    from fleet_rl.pilco.search import METHODS
-
-    assert sorted(m.value for m in Method) == sorted(METHODS)
-    assert sorted(f.value for f in PolicyForm) == sorted(FORMS)
-
-
-@pytest.mark.parametrize("group", ["dependent", "pooled", "independent"])
-def test_model_config_defaults_are_the_models(group):
-    """The model group's YAML lists every key of its schema, and YAML, schema and ``DependentGP``
-    itself give the same defaults."""
-    import dataclasses
-    import inspect
-
-    from omegaconf import OmegaConf
-
-    from fleet_rl.fleet.config import ModelConfig
-    from fleet_rl.models import DependentGP
-
-    signature = inspect.signature(DependentGP).parameters
-    listed = OmegaConf.load(Path(CONFIG_DIR) / "model" / f"{group}.yaml")
-    assert set(listed) == {f.name for f in dataclasses.fields(ModelConfig)}  # the YAML shows every key
-    yaml = _compose(f"model={group}").model
-    for f in dataclasses.fields(ModelConfig):
-        if f.name in signature and f.name != "coupling":  # the group sets the coupling
-            assert yaml[f.name] == f.default == signature[f.name].default, f.name
-
-
 def test_suggested_overrides_give_the_value_back():
     """The override that the "pass ... to continue it" error names parses to the stored value."""
     from hydra.core.override_parser.overrides_parser import OverridesParser

@@ -1,9 +1,4 @@
-# L-BFGS with strong-Wolfe line search (PILCO); iterations: the iteration cap
+# L-BFGS with strong-Wolfe line search (PILCO); iterations: the iteration cap. Restarts on a plateau,
+# compile and unit_steps: fleet_rl.fleet.config.OptimConfig
 method: lbfgs
 iterations: 75
-restarts: 3    # fresh policies tried when a search ends on the reward's plateau (expected return < plateau) or its start cannot be rolled out
-plateau: 0.01
-# torch.compile the rollout steps (opt-in; README, "Experiments and sweeps")
-compile: false
-# line searches start at the full step after the first
-unit_steps: false

@@ -10,13 +10,32 @@ References:
 
 from __future__ import annotations
 
+from enum import Enum
+
 import gymnasium as gym
 
-__all__ = ["PENDULUM_ID", "CARTPOLE_ID", "ENV_IDS", "PENDULUM_FLEET", "CARTPOLE_FLEET", "make_fleet"]
+__all__ = [
+    "EnvName",
+    "PENDULUM_ID",
+    "CARTPOLE_ID",
+    "ENV_IDS",
+    "PENDULUM_FLEET",
+    "CARTPOLE_FLEET",
+    "PAPER_FLEETS",
+    "make_fleet",
+]
+
+
+class EnvName(str, Enum):
+    """The swing-up tasks by short name."""
+
+    pendulum = "pendulum"
+    cartpole = "cartpole"
+
 
 PENDULUM_ID = "fleet_rl/PendulumSwingUp-v0"
 CARTPOLE_ID = "fleet_rl/CartPoleSwingUp-v0"
-ENV_IDS = {"pendulum": PENDULUM_ID, "cartpole": CARTPOLE_ID}
+ENV_IDS = {EnvName.pendulum.value: PENDULUM_ID, EnvName.cartpole.value: CARTPOLE_ID}
 
 PENDULUM_FLEET: list[dict] = [{"mass": 1.0}, {"mass": 1.5}]
 
@@ -27,6 +46,9 @@ CARTPOLE_FLEET: list[dict] = [
     {"pole_length": 0.30, "pole_mass": 0.30, "cart_mass": 0.30},
     {"pole_length": 0.50, "pole_mass": 0.50, "cart_mass": 0.80},
 ]
+
+# by task: the configs' env groups read these (``agents: ${paper_fleet:cartpole}``)
+PAPER_FLEETS: dict[str, list[dict]] = {EnvName.pendulum.value: PENDULUM_FLEET, EnvName.cartpole.value: CARTPOLE_FLEET}
 
 
 def make_fleet(env_id_or_short_name: str, agents: list[dict], **common) -> list[gym.Env]:

@@ -22,12 +22,20 @@ An experiment (design.md §6) is a configuration of one loop:
   ``top_k``, ``guarded``).
 """
 
+import copy
+import inspect
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import II
+from omegaconf import II, OmegaConf
+
+from fleet_rl.envs.fleet import PAPER_FLEETS, EnvName
+from fleet_rl.models.dependent_gp import Coupling, DependentGP
+from fleet_rl.pilco.loop import make_policy
+from fleet_rl.pilco.policy import PolicyForm, Squash
+from fleet_rl.pilco.search import Method
 
 __all__ = [
     "Config",
@@ -44,6 +52,7 @@ __all__ = [
     "Policies",
     "DataSharing",
     "EXPERIMENTS",
+    "paper_fleet",
     "register_configs",
 ]
 
@@ -57,34 +66,6 @@ EXPERIMENTS = (
     "most_similar",
     "fleet",
 )
-
-
-class EnvName(str, Enum):
-    pendulum = "pendulum"
-    cartpole = "cartpole"
-
-
-class Coupling(str, Enum):
-    dependent = "dependent"
-    pooled = "pooled"
-    independent = "independent"
-
-
-class PolicyForm(str, Enum):
-    weights = "weights"
-    pseudo = "pseudo"
-    congp = "congp"
-
-
-class Method(str, Enum):
-    lbfgs = "lbfgs"
-    minimize = "minimize"  # pilco-matlab's minimize.m: BFGS, iterations = line searches
-    adam = "adam"
-
-
-class Squash(str, Enum):
-    sin = "sin"
-    gsat = "gsat"
 
 
 class Policies(str, Enum):
@@ -110,34 +91,40 @@ class EnvConfig:
     common: dict[str, Any] = field(default_factory=dict)
 
 
+_GP = inspect.signature(DependentGP).parameters
+_POLICY = inspect.signature(make_policy).parameters
+
+
 @dataclass
 class ModelConfig:
-    """Keyword arguments of :class:`fleet_rl.models.DependentGP` (``num_agents`` is set per fit)."""
+    """Keyword arguments of :class:`fleet_rl.models.DependentGP` (``num_agents`` is set per fit);
+    every default is ``DependentGP``'s own (see its docstring for what each one does)."""
 
     _target_: str = "fleet_rl.models.DependentGP"
-    coupling: Coupling = Coupling.dependent
-    shared_correlation: bool = True
-    noise_floor: float = 1e-6
-    max_jitter_tries: int = 6
-    fit_iterations: int = 100
-    snr_max: float = 500.0
-    lengthscale_max: float = 100.0
-    sparse_threshold: int | None = 300  # FITC moment matching above this many samples (null: never)
-    num_inducing: int = 300
-    inducing_seed: int = 0
-    inducing_jitter: float = 1e-8  # ridge on K_mm relative to the signal variance (0: plain FITC)
+    coupling: Coupling = Coupling(_GP["coupling"].default)
+    shared_correlation: bool = _GP["shared_correlation"].default
+    noise_floor: float = _GP["noise_floor"].default
+    max_jitter_tries: int = _GP["max_jitter_tries"].default
+    fit_iterations: int = _GP["fit_iterations"].default
+    snr_max: float = _GP["snr_max"].default
+    lengthscale_max: float = _GP["lengthscale_max"].default
+    sparse_threshold: int | None = _GP["sparse_threshold"].default  # FITC above this many samples (null: never)
+    num_inducing: int = _GP["num_inducing"].default
+    inducing_seed: int = _GP["inducing_seed"].default
+    inducing_jitter: float = _GP["inducing_jitter"].default  # ridge on K_mm relative to the signal variance
 
 
 @dataclass
 class PolicyConfig:
-    """Keyword arguments of :func:`fleet_rl.pilco.loop.make_policy` (``spec``, ``generator`` per run)."""
+    """Keyword arguments of :func:`fleet_rl.pilco.loop.make_policy` (``spec``, ``generator`` per run);
+    the defaults are ``make_policy``'s own, with the paper's 10 basis functions."""
 
     _target_: str = "fleet_rl.pilco.loop.make_policy"
     num_basis: int = 10
-    squash: Squash = Squash.sin
-    form: PolicyForm = PolicyForm.weights
-    trig_lengthscale: float = 1.0  # initial length-scale of the sin/cos inputs (pilco-matlab: 0.7)
-    noisy_input: bool = False  # plan with half the GP noise variance on the policy's input (pilco-matlab)
+    squash: Squash = Squash(_POLICY["squash"].default)
+    form: PolicyForm = PolicyForm(_POLICY["form"].default)
+    trig_lengthscale: float = _POLICY["trig_lengthscale"].default  # initial length-scale of the sin/cos inputs
+    noisy_input: bool = _POLICY["noisy_input"].default  # plan with half the GP noise variance on the policy's input
 
 
 @dataclass
@@ -213,6 +200,17 @@ class Config:
     threads: int = 0  # torch intra-op threads (0: torch's default)
 
 
+def paper_fleet(name: str) -> list[dict]:
+    """The paper's agents of task ``name`` (:data:`~fleet_rl.envs.fleet.PAPER_FLEETS`), for the
+    ``${paper_fleet:NAME}`` interpolation of ``conf/env/*.yaml``."""
+    if name not in PAPER_FLEETS:
+        raise ValueError(f"paper_fleet: no fleet {name!r}, choose from {sorted(PAPER_FLEETS)}")
+    return copy.deepcopy(PAPER_FLEETS[name])
+
+
 def register_configs() -> None:
-    """Store the schema as ``fleet_rl_schema`` (first entry of ``conf/config.yaml``'s defaults)."""
+    """Store the schema as ``fleet_rl_schema`` (first entry of ``conf/config.yaml``'s defaults) and
+    register the ``paper_fleet`` resolver."""
     ConfigStore.instance().store(name="fleet_rl_schema", node=Config)
+    if not OmegaConf.has_resolver("paper_fleet"):
+        OmegaConf.register_new_resolver("paper_fleet", paper_fleet)

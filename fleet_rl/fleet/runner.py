@@ -104,7 +104,7 @@ def _check_keys(cfg: DictConfig, schema=Config, prefix: str = "") -> None:
 
 
 def _configured_agents(cfg: DictConfig) -> list[dict]:
-    return [dict(a) for a in OmegaConf.to_container(cfg.env.agents, resolve=True)]
+    return [dict(a) for a in OmegaConf.to_container(cfg.env, resolve=True)["agents"]]
 
 
 def fleet_members(cfg: DictConfig) -> list[dict]:

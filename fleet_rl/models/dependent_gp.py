@@ -23,22 +23,27 @@ from __future__ import annotations
 import math
 import threading
 from dataclasses import dataclass
-from typing import Literal
+from enum import Enum
 
 import gpytorch
 import torch
 from gpytorch.constraints import GreaterThan, Positive
 from gpytorch.kernels import RBFKernel, ScaleKernel
 
-from fleet_rl._checks import as_float64, finite_grads, gaussian_input, reject_trial_point
+from fleet_rl._checks import as_float64, finite_grads, gaussian_input, one_of, reject_trial_point
 from fleet_rl.kernels import SphericalCoregionalizationKernel
 from fleet_rl.models.exact_mll import CholeskyError, exact_mll, robust_cholesky, se_ard
 from fleet_rl.models.moments import PredictiveTerms, moment_match, prepare
 
 __all__ = ["DependentGP", "Coupling", "Posterior"]
 
-Coupling = Literal["dependent", "pooled", "independent"]
-COUPLINGS = ("dependent", "pooled", "independent")
+
+class Coupling(str, Enum):
+    """How the model couples the agents: ``C`` learned, all-ones, or the identity."""
+
+    dependent = "dependent"
+    pooled = "pooled"
+    independent = "independent"
 
 
 # GPyTorch's settings are process-wide flags that each ``with`` block sets and restores: models
@@ -116,7 +121,7 @@ class DependentGP(torch.nn.Module):
     def __init__(
         self,
         num_agents: int,
-        coupling: Coupling = "dependent",
+        coupling: Coupling | str = "dependent",
         shared_correlation: bool = True,
         noise_floor: float = 1e-6,
         max_jitter_tries: int = 6,
@@ -132,8 +137,7 @@ class DependentGP(torch.nn.Module):
         super().__init__()
         if not isinstance(num_agents, int) or num_agents < 1:
             raise ValueError(f"num_agents must be a positive integer, got {num_agents!r}")
-        if coupling not in COUPLINGS:
-            raise ValueError(f"coupling must be one of {COUPLINGS}, got {coupling!r}")
+        coupling = one_of(coupling, Coupling, "coupling")
         if initial_correlation is not None and coupling != "dependent":
             raise ValueError("initial_correlation is only used with coupling='dependent'")
         self.num_agents = num_agents

@@ -23,15 +23,30 @@ References:
 from __future__ import annotations
 
 import math
+from enum import Enum
 
 import torch
 
+from fleet_rl._checks import one_of
 from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms, check_info, moment_match_ex, prepare
 from fleet_rl.pilco.transforms import squash_moments
 
-__all__ = ["RBFPolicy", "PolicyBatch", "FORMS"]
+__all__ = ["PolicyForm", "Squash", "RBFPolicy", "PolicyBatch"]
 
-FORMS = ("weights", "pseudo", "congp")
+
+class PolicyForm(str, Enum):
+    """What the RBF policy trains (:class:`RBFPolicy`'s ``form``)."""
+
+    weights = "weights"
+    pseudo = "pseudo"
+    congp = "congp"
+
+
+class Squash(str, Enum):
+    """The squashing of the RBF network's output into the action bounds."""
+
+    sin = "sin"
+    gsat = "gsat"
 
 
 class RBFPolicy(torch.nn.Module):
@@ -76,10 +91,8 @@ class RBFPolicy(torch.nn.Module):
         super().__init__()
         if num_basis < 1 or input_dim < 1 or action_dim < 1:
             raise ValueError("input_dim, action_dim and num_basis must be >= 1")
-        if squash not in ("sin", "gsat"):
-            raise ValueError(f"squash must be 'sin' or 'gsat', got {squash!r}")
-        if form not in FORMS:
-            raise ValueError(f"form must be one of {FORMS}, got {form!r}")
+        squash = one_of(squash, Squash, "squash")
+        form = one_of(form, PolicyForm, "form")
         if centres is None:
             centres = torch.randn(num_basis, input_dim, generator=generator, dtype=torch.float64)
         centres = torch.as_tensor(centres, dtype=torch.float64)

@@ -9,22 +9,29 @@ from __future__ import annotations
 import logging
 import sys
 from collections.abc import Callable
+from enum import Enum
 
 import torch
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 from tqdm.auto import tqdm
 
-from fleet_rl._checks import reject_trial_point
+from fleet_rl._checks import one_of, reject_trial_point
 from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms
 from fleet_rl.pilco.lockstep import Request, evaluate_returns, lockstep_map
 from fleet_rl.pilco.minimize import EvaluationFailed, bfgs_minimize
 from fleet_rl.pilco.rollout import TaskSpec, rollout
 
-__all__ = ["expected_return", "optimise_policy", "optimise_with_restarts", "METHODS"]
+__all__ = ["Method", "expected_return", "optimise_policy", "optimise_with_restarts"]
 
 log = logging.getLogger(__name__)
 
-METHODS = ("lbfgs", "minimize", "adam")
+
+class Method(str, Enum):
+    """The policy search's optimiser."""
+
+    lbfgs = "lbfgs"
+    minimize = "minimize"  # pilco-matlab's minimize.m: BFGS, iterations = line searches
+    adam = "adam"
 
 
 def expected_return(policy, gp: PredictiveTerms, spec: TaskSpec, horizon: int, compile: bool = False) -> torch.Tensor:
@@ -94,6 +101,7 @@ def optimise_policy(
     """
     if iterations < 0:
         raise ValueError(f"iterations must be >= 0, got {iterations}")
+    method = one_of(method, Method, "method")
     params = [p for p in policy.parameters() if p.requires_grad]
     best = {
         "value": -float("inf"),
@@ -169,8 +177,8 @@ def optimise_policy(
             opt = torch.optim.Adam(params, lr=lr)
             for _ in range(iterations):
                 opt.step(closure)
-        else:
-            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        else:  # pragma: no cover (one_of above)
+            raise AssertionError(method)
     finally:
         bar.close()
     policy.load_state_dict(best["state"])
