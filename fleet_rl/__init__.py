@@ -10,8 +10,25 @@ from fleet_rl._blas import request_strict_blas
 request_strict_blas()
 
 import fleet_rl.envs  # noqa: E402, F401  (registers the gymnasium environments)
+from fleet_rl.envs import CartPoleSwingUpEnv, PendulumSwingUpEnv, make_fleet  # noqa: E402
+from fleet_rl.errors import ConfigError, FleetRLError, NumericalError, RunDirectoryError  # noqa: E402
 from fleet_rl.kernels import SphericalCoregionalizationKernel  # noqa: E402
-from fleet_rl.models import DependentGP  # noqa: E402
+from fleet_rl.models import Coupling, DependentGP  # noqa: E402
+from fleet_rl.pilco import RBFPolicy, TaskSpec  # noqa: E402
 
 __version__ = "0.1.0"
-__all__ = ["DependentGP", "SphericalCoregionalizationKernel", "__version__"]
+__all__ = [
+    "CartPoleSwingUpEnv",
+    "ConfigError",
+    "Coupling",
+    "DependentGP",
+    "FleetRLError",
+    "NumericalError",
+    "PendulumSwingUpEnv",
+    "RBFPolicy",
+    "RunDirectoryError",
+    "SphericalCoregionalizationKernel",
+    "TaskSpec",
+    "__version__",
+    "make_fleet",
+]

@@ -17,6 +17,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from fleet_rl.errors import RunDirectoryError
 from fleet_rl.fleet.checkpoint import load_samples
 from fleet_rl.fleet.results import CORRELATION_COLUMNS, EPISODE_COLUMNS
 
@@ -304,7 +305,7 @@ def test_finished_trials_keep_their_samples(runs):
         for agent in (0, 1):
             for x, y in zip(a["episodes"][agent], b["episodes"][agent], strict=True):
                 assert np.array_equal(x.states, y.states) and np.array_equal(x.rewards, y.rewards)
-    with pytest.raises(ValueError, match="no checkpoint.pt"):
+    with pytest.raises(RunDirectoryError, match="no checkpoint.pt"):
         load_samples(out / "no_such_run")
 
 

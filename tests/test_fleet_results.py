@@ -12,6 +12,7 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
+from fleet_rl.errors import RunDirectoryError
 from fleet_rl.fleet.cli import CONFIG_DIR, one_line
 from fleet_rl.fleet.collect import collect, compute_time
 from fleet_rl.fleet.config import EXPERIMENTS
@@ -249,7 +250,7 @@ def test_a_refused_run_closes_its_environments(tmp_path, monkeypatch):
     monkeypatch.setattr(runner.ExperimentPlan, "close", lambda self: closed.append(self.name))
     other = _compose("+experiment=dependent_gp", "model.inducing_jitter=1e-4")
     torch.save({"format": FORMAT, "config_hash": config_hash(other)}, tmp_path / "checkpoint.pt")
-    with pytest.raises(ValueError, match="holds a run of a different configuration"):
+    with pytest.raises(RunDirectoryError, match="holds a run of a different configuration"):
         runner.run_experiment(_compose("+experiment=dependent_gp"), tmp_path)
     assert closed == ["dependent_gp"]
     assert not (tmp_path / "episodes.csv").exists()

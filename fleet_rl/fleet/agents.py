@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import gymnasium as gym
 
 from fleet_rl.envs.fleet import ENV_IDS, make_fleet
+from fleet_rl.errors import ConfigError
 from fleet_rl.pilco.rollout import TaskSpec
 
 __all__ = ["FleetEnv", "make_fleet_env", "task_spec"]
@@ -37,7 +38,7 @@ def task_spec(name: str, env: gym.Env) -> TaskSpec:
         return TaskSpec.pendulum(u.length, u.max_action, u.reward_width)
     if name == "cartpole":
         return TaskSpec.cartpole(u.length, u.max_action, u.reward_width)
-    raise ValueError(f"env.name must be one of {sorted(ENV_IDS)}, got {name!r}")
+    raise ConfigError(f"env.name must be one of {sorted(ENV_IDS)}, got {name!r}")
 
 
 def make_fleet_env(name, agents, common=None, max_episode_steps: int | None = None) -> FleetEnv:
@@ -50,21 +51,21 @@ def make_fleet_env(name, agents, common=None, max_episode_steps: int | None = No
         max_episode_steps: time limit of the environments (default: the registered one).
 
     Raises:
-        ValueError: one line naming the agent and the problem (a bad value or an unknown parameter).
+        ConfigError: one line naming the agent and the problem (a bad value or an unknown parameter).
     """
     name = str(getattr(name, "value", name))
     if name not in ENV_IDS:
-        raise ValueError(f"env.name must be one of {sorted(ENV_IDS)}, got {name!r}")
+        raise ConfigError(f"env.name must be one of {sorted(ENV_IDS)}, got {name!r}")
     common = dict(common or {})
     if max_episode_steps is not None:
         common["max_episode_steps"] = int(max_episode_steps)
     params = [{**{k: v for k, v in common.items() if k != "max_episode_steps"}, **dict(a)} for a in agents]
     if not params:
-        raise ValueError("env.agents must list at least one agent")
+        raise ConfigError("env.agents must list at least one agent")
     envs = []
     for i, agent in enumerate(agents):
         try:
             envs += make_fleet(name, [dict(agent)], **common)
         except (TypeError, ValueError) as err:
-            raise ValueError(f"env agent {i} ({name}, {dict(agent)}): {err}") from None
+            raise ConfigError(f"env agent {i} ({name}, {dict(agent)}): {err}") from None
     return FleetEnv(name, params, envs, [task_spec(name, e) for e in envs])

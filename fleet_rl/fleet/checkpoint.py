@@ -21,6 +21,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from fleet_rl.errors import RunDirectoryError
 from fleet_rl.fleet.results import atomic_write_bytes
 from fleet_rl.pilco.loop import Episode
 
@@ -97,18 +98,19 @@ def load_state(path: Path, expected_hash: str) -> dict | None:
     """The checkpoint at ``path`` (``None`` if there is none).
 
     Raises:
-        ValueError: the checkpoint belongs to another configuration or format.
+        RunDirectoryError: the checkpoint belongs to another configuration or format.
     """
     if not path.exists():
         return None
     state = read_checkpoint(path)
     if state.get("format") != FORMAT:
-        raise ValueError(
+        raise RunDirectoryError(
             f"{path} is a checkpoint of format {state.get('format')}, this version reads format {FORMAT}: "
             f"move it away, or {OWN_DIRECTORY}"
         )
     if state.get("config_hash") != expected_hash:
-        raise ValueError(f"{path} holds a run of a different configuration: {OWN_DIRECTORY}, or delete that directory")
+        message = f"{path} holds a run of a different configuration: {OWN_DIRECTORY}, or delete that directory"
+        raise RunDirectoryError(message)
     return state
 
 
@@ -116,7 +118,7 @@ def read_checkpoint(path: Path) -> dict:
     """The dict in the checkpoint file ``path`` (loaded ``weights_only``).
 
     Raises:
-        ValueError: one line naming the file, if it is truncated, corrupt or not a checkpoint.
+        RunDirectoryError: one line naming the file, if it is truncated, corrupt or not a checkpoint.
     """
     try:
         state = torch.load(path, weights_only=True)
@@ -128,11 +130,12 @@ def read_checkpoint(path: Path) -> dict:
             reason = "not a file that torch.load(weights_only=True) reads"
         else:
             reason = text.splitlines()[0][:160] if text else type(err).__name__
-        raise ValueError(
+        raise RunDirectoryError(
             f"{path} cannot be read as a checkpoint ({reason}): move it away to start afresh, or {OWN_DIRECTORY}"
         ) from None
     if not isinstance(state, dict):
-        raise ValueError(f"{path} is not a fleet_rl checkpoint: move it away to start afresh, or {OWN_DIRECTORY}")
+        message = f"{path} is not a fleet_rl checkpoint: move it away to start afresh, or {OWN_DIRECTORY}"
+        raise RunDirectoryError(message)
     return state
 
 
@@ -159,11 +162,11 @@ def load_samples(run_dir: str | Path) -> list[dict]:
         sweeps give ``[]``; a sweep continued with newer code, only its later trials).
 
     Raises:
-        ValueError: ``run_dir`` holds no checkpoint.
+        RunDirectoryError: ``run_dir`` holds no checkpoint.
     """
     path = Path(run_dir) / CHECKPOINT
     if not path.exists():
-        raise ValueError(f"no {CHECKPOINT} in {run_dir}")
+        raise RunDirectoryError(f"no {CHECKPOINT} in {run_dir}")
     state = read_checkpoint(path)
     return [
         {

@@ -19,6 +19,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 from omegaconf.errors import OmegaConfBaseException
 
+from fleet_rl.errors import FleetRLError
 from fleet_rl.fleet.config import register_configs
 
 __all__ = ["main", "one_line"]
@@ -38,7 +39,7 @@ def _app(cfg: DictConfig) -> None:
     hc = HydraConfig.get()
     try:
         run_experiment(cfg, Path(hc.runtime.output_dir))
-    except ValueError as err:
+    except (ValueError, FleetRLError) as err:
         if hc.mode == RunMode.MULTIRUN or os.environ.get(_USER_FULL_ERROR) == "1":
             raise  # the launcher reports the failed job
         _fail(err)
@@ -69,7 +70,7 @@ def main() -> None:
     os.environ["HYDRA_FULL_ERROR"] = "1"  # let Hydra raise config errors, to print them on one line here
     try:
         _app()
-    except (ValueError, HydraException, OmegaConfBaseException) as err:
+    except (ValueError, FleetRLError, HydraException, OmegaConfBaseException) as err:
         if os.environ.get(_USER_FULL_ERROR) == "1":
             raise
         _fail(err)

@@ -32,6 +32,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import II, OmegaConf
 
 from fleet_rl.envs.fleet import PAPER_FLEETS, EnvName
+from fleet_rl.errors import ConfigError
 from fleet_rl.models.dependent_gp import Coupling, DependentGP
 from fleet_rl.pilco.loop import make_policy
 from fleet_rl.pilco.policy import PolicyForm, Squash
@@ -204,7 +205,7 @@ def paper_fleet(name: str) -> list[dict]:
     """The paper's agents of task ``name`` (:data:`~fleet_rl.envs.fleet.PAPER_FLEETS`), for the
     ``${paper_fleet:NAME}`` interpolation of ``conf/env/*.yaml``."""
     if name not in PAPER_FLEETS:
-        raise ValueError(f"paper_fleet: no fleet {name!r}, choose from {sorted(PAPER_FLEETS)}")
+        raise ConfigError(f"paper_fleet: no fleet {name!r}, choose from {sorted(PAPER_FLEETS)}")
     return copy.deepcopy(PAPER_FLEETS[name])
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
+from fleet_rl.errors import RunDirectoryError
 from fleet_rl.fleet.agents import FleetEnv
 from fleet_rl.fleet.checkpoint import (
     FORMAT,
@@ -120,7 +121,7 @@ def pretrain_agent(
 def _load_entry(path: Path, key: str) -> list[Episode]:
     entry = read_checkpoint(path)
     if entry.get("key") != key:
-        raise ValueError(f"pre-training cache entry {path} does not match its key: delete it")
+        raise RunDirectoryError(f"pre-training cache entry {path} does not match its key: delete it")
     return episodes_from_state(entry["episodes"])
 
 

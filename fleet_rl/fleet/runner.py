@@ -29,6 +29,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from fleet_rl._malloc import keep_freed_memory
+from fleet_rl.errors import ConfigError, RunDirectoryError
 from fleet_rl.fleet.agents import FleetEnv
 from fleet_rl.fleet.checkpoint import (
     CHECKPOINT,
@@ -84,7 +85,7 @@ class ExperimentPlan:
 
 def _need_int(value, name: str, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+        raise ConfigError(f"{name} must be an integer >= {minimum}, got {value!r}")
     return value
 
 
@@ -97,7 +98,7 @@ def _check_keys(cfg: DictConfig, schema=Config, prefix: str = "") -> None:
     fields = {f.name: f for f in dataclasses.fields(schema)}
     for key in cfg.keys():
         if key not in fields:
-            raise ValueError(f"unknown config key '{prefix}{key}' (not in {schema.__name__})")
+            raise ConfigError(f"unknown config key '{prefix}{key}' (not in {schema.__name__})")
         sub = fields[key].default_factory if fields[key].default_factory is not dataclasses.MISSING else None
         if dataclasses.is_dataclass(sub):
             _check_keys(cfg[key], sub, f"{prefix}{key}.")
@@ -111,13 +112,13 @@ def fleet_members(cfg: DictConfig) -> list[dict]:
     """The agents' keyword arguments of a fleet built from ``cfg.fleet`` (:class:`~fleet_rl.fleet.config.FleetConfig`).
 
     Raises:
-        ValueError: one line, for a ``size`` below 1 or a spread that is not two finite numbers.
+        ConfigError: one line, for a ``size`` below 1 or a spread that is not two finite numbers.
     """
     f = cfg.fleet
     size = _need_int(f.size, "fleet.size", 1)
     spread = [float(v) for v in f.spread]
     if len(spread) != 2 or not all(math.isfinite(v) for v in spread):
-        raise ValueError(f"fleet.spread must be two finite numbers [low, high], got {list(f.spread)}")
+        raise ConfigError(f"fleet.spread must be two finite numbers [low, high], got {list(f.spread)}")
     base = dict(OmegaConf.to_container(f.base, resolve=True))
     dissimilar = None if f.dissimilar is None else dict(OmegaConf.to_container(f.dissimilar, resolve=True))
     spread_members = size - (dissimilar is not None)
@@ -129,11 +130,12 @@ def fleet_members(cfg: DictConfig) -> list[dict]:
 
 
 def build_plan(cfg: DictConfig) -> ExperimentPlan:
-    """Check ``cfg`` and build its environments; raise a one-line ``ValueError`` naming any problem."""
+    """Check ``cfg`` and build its environments; raise a one-line :class:`~fleet_rl.errors.ConfigError`
+    naming any problem."""
     _check_keys(cfg)
     exp = cfg.experiment
     if exp.name == "none":
-        raise ValueError(f"no experiment chosen: add +experiment=NAME, NAME one of {', '.join(EXPERIMENTS)}")
+        raise ConfigError(f"no experiment chosen: add +experiment=NAME, NAME one of {', '.join(EXPERIMENTS)}")
     _need_int(cfg.seed, "seed", 0)
     _need_int(cfg.trials, "trials", 1)
     _need_int(cfg.episodes, "episodes", 0)
@@ -146,9 +148,9 @@ def build_plan(cfg: DictConfig) -> ExperimentPlan:
     if cfg.stop_after_episode is not None:
         _need_int(cfg.stop_after_episode, "stop_after_episode", 0)
     if not cfg.optim.lr > 0:
-        raise ValueError(f"optim.lr must be > 0, got {cfg.optim.lr}")
+        raise ConfigError(f"optim.lr must be > 0, got {cfg.optim.lr}")
     if not cfg.policy.trig_lengthscale > 0:
-        raise ValueError(f"policy.trig_lengthscale must be > 0, got {cfg.policy.trig_lengthscale}")
+        raise ConfigError(f"policy.trig_lengthscale must be > 0, got {cfg.policy.trig_lengthscale}")
     if cfg.optim.compile:
         check_compiler()
 
@@ -156,9 +158,9 @@ def build_plan(cfg: DictConfig) -> ExperimentPlan:
     n = len(agents)
     learners = list(range(n)) if exp.learners is None else list(exp.learners)
     if not learners or len(set(learners)) != len(learners) or not all(0 <= a < n for a in learners):
-        raise ValueError(f"experiment.learners must be distinct agent indices in [0, {n}), got {learners}")
+        raise ConfigError(f"experiment.learners must be distinct agent indices in [0, {n}), got {learners}")
     if exp.data in (DataSharing.most_similar, DataSharing.top_k) and n < 2:
-        raise ValueError(f"experiment.data={exp.data.value} needs at least two agents in env.agents")
+        raise ConfigError(f"experiment.data={exp.data.value} needs at least two agents in env.agents")
     if exp.data == DataSharing.top_k:
         _need_int(cfg.fleet.top_k, "fleet.top_k", 1)
         _need_int(cfg.fleet.select_episodes, "fleet.select_episodes", 1)
@@ -172,9 +174,9 @@ def build_plan(cfg: DictConfig) -> ExperimentPlan:
     values: list[float | None] = [None]
     if exp.sweep_agent is not None:
         if not 0 <= exp.sweep_agent < n or exp.sweep_agent not in learners:
-            raise ValueError(f"experiment.sweep_agent must be one of the learners {learners}, got {exp.sweep_agent}")
+            raise ConfigError(f"experiment.sweep_agent must be one of the learners {learners}, got {exp.sweep_agent}")
         if not cfg.mass_grid:
-            raise ValueError("mass_grid must list at least one value for a sweep (experiment.sweep_agent is set)")
+            raise ConfigError("mass_grid must list at least one value for a sweep (experiment.sweep_agent is set)")
         values = list(cfg.mass_grid)
 
     # a model of every size the run fits: the constructor checks its settings (no compute)
@@ -192,7 +194,7 @@ def build_plan(cfg: DictConfig) -> ExperimentPlan:
                 fleets.append(_make_fleet(cfg, trial_agents, steps) if v is not None else base)
             except ValueError as err:
                 base.close()
-                raise ValueError(f"mass_grid value {v}: {err}") from None
+                raise ConfigError(f"mass_grid value {v}: {err}") from None
         return base, fleets
 
     cache_dir = Path(cfg.cache_dir) if fleet_agents else None
@@ -295,7 +297,7 @@ def run_experiment(cfg: DictConfig, out_dir: str | Path) -> Path:
     try:
         with file_lock(out_dir / "run", wait=False) as taken:
             if not taken:
-                raise ValueError(f"{out_dir} is being run by another process: {OWN_DIRECTORY}")
+                raise RunDirectoryError(f"{out_dir} is being run by another process: {OWN_DIRECTORY}")
             return _run_locked(cfg, out_dir, plan)
     finally:
         plan.close()  # on every path: finished, stopped, refused or failed
@@ -349,11 +351,11 @@ def _run_locked(cfg: DictConfig, out_dir: Path, plan: ExperimentPlan) -> Path:
     ids = _trial_ids(plan)
     try:
         state = load_state(ckpt, h) or _new_state(h, len(ids))
-    except ValueError:
+    except RunDirectoryError:
         started = _started_with(cfg, ckpt)
         if started:
             message = f"{ckpt} holds this run with {started}: pass {started} to continue it, or {OWN_DIRECTORY}"
-            raise ValueError(message) from None
+            raise RunDirectoryError(message) from None
         raise
     csv_path = out_dir / EPISODES_CSV
     if cfg.fleet.size is not None:  # who the members are: agent index and environment parameters

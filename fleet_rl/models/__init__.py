@@ -1,5 +1,16 @@
 """Dynamics models: the dependent GP and its moment matching."""
 
-from fleet_rl.models.dependent_gp import DependentGP, Posterior
+from fleet_rl.models.dependent_gp import Coupling, DependentGP, Posterior
+from fleet_rl.models.exact_mll import CholeskyError
+from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms, moment_match, stack_terms
 
-__all__ = ["DependentGP", "Posterior"]
+__all__ = [
+    "Coupling",
+    "DependentGP",
+    "Posterior",
+    "PredictiveTerms",
+    "moment_match",
+    "stack_terms",
+    "CholeskyError",
+    "MomentMatchingError",
+]

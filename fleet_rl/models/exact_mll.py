@@ -22,10 +22,12 @@ import math
 
 import torch
 
+from fleet_rl.errors import NumericalError
+
 __all__ = ["CholeskyError", "robust_cholesky", "se_ard", "exact_mll"]
 
 
-class CholeskyError(RuntimeError):
+class CholeskyError(NumericalError, RuntimeError):
     """A kernel matrix stayed not positive definite (or not finite) after the jitter escalations."""
 
 

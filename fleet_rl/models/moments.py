@@ -31,19 +31,17 @@ from dataclasses import dataclass
 
 import torch
 
+from fleet_rl.errors import NumericalError
+
 __all__ = [
     "PredictiveTerms",
     "moment_match",
-    "moment_match_ex",
-    "check_info",
-    "prepare",
-    "pair_indices",
     "stack_terms",
     "MomentMatchingError",
 ]
 
 
-class MomentMatchingError(FloatingPointError):
+class MomentMatchingError(NumericalError):
     """The input distribution or the result is not a valid Gaussian (NaN, inf, not PSD)."""
 
 

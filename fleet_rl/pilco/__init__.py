@@ -5,16 +5,23 @@ References:
     policy search. ICML 2011.
 """
 
-from fleet_rl.pilco.loop import pilco
-from fleet_rl.pilco.policy import RBFPolicy
+from fleet_rl.pilco.lockstep import lockstep_map
+from fleet_rl.pilco.loop import Episode, make_policy, pilco
+from fleet_rl.pilco.policy import PolicyForm, RBFPolicy, Squash
 from fleet_rl.pilco.rollout import RolloutError, TaskSpec, rollout
-from fleet_rl.pilco.search import expected_return, optimise_policy, optimise_with_restarts
+from fleet_rl.pilco.search import Method, expected_return, optimise_policy, optimise_with_restarts
 
 __all__ = [
+    "Episode",
+    "Method",
+    "PolicyForm",
     "RBFPolicy",
     "RolloutError",
+    "Squash",
     "TaskSpec",
     "expected_return",
+    "lockstep_map",
+    "make_policy",
     "optimise_policy",
     "optimise_with_restarts",
     "pilco",

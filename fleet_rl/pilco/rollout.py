@@ -40,11 +40,9 @@ from fleet_rl.pilco.transforms import trig_moments
 __all__ = [
     "TaskSpec",
     "rollout",
-    "compiled_advance",
     "check_compiler",
     "augment_state",
     "RolloutError",
-    "RECOMPUTE_N",
 ]
 
 RECOMPUTE_N = 1000  # from this many GP points on, rollouts recompute each step in the backward pass
