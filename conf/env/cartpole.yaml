@@ -6,5 +6,5 @@ common:
   friction: 0.1
   max_force: 10.0
   # pilco-matlab's cart-pole cost width 0.25 (its exp(-d²/(2·0.25²)) is exp(-d²/w²) with this w);
-  # with the paper's w = 0.5 the policy search settles on spinning the pole (README, "Cart-pole settings")
+  # with the paper's w = 0.5 the policy search settles on spinning the pole (docs/settings.md, "Cart-pole")
   reward_width: 0.35355339

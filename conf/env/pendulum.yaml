@@ -1,4 +1,4 @@
-# Pendulum swing-up fleet (design.md §5): agent 0 (target) and agent 1, pole masses 1.0 and 1.5 kg
+# Pendulum swing-up fleet (docs/design.md, "Settings"): agent 0 (target) and agent 1, pole masses 1.0 and 1.5 kg
 _target_: fleet_rl.fleet.agents.make_fleet_env
 name: pendulum
 agents: ${paper_fleet:pendulum}   # fleet_rl.envs.fleet.PENDULUM_FLEET: pole masses 1.0 and 1.5 kg

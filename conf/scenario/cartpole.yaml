@@ -1,5 +1,5 @@
 # @package _global_
-# pilco-matlab's cart-pole scenario where the paper is silent (README, "Cart-pole settings"):
+# pilco-matlab's cart-pole scenario where the paper is silent (docs/settings.md, "Cart-pole"):
 # its congp policy with gSat squashing, sin/cos length-scales starting at 0.7 and the policy
 # planned on noisy inputs (propagate.m), and its minimize.m BFGS with 150 line searches.
 # Used by the three cart-pole experiments (and through them by the fleet agents' pre-training).

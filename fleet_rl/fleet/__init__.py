@@ -1,4 +1,6 @@
-"""Fleet experiments (design.md §6): configs, the runner, checkpoints, pre-training cache, results, figures.
+"""Fleet experiments: configs, the runner, checkpoints, pre-training cache, results, figures.
+
+What each experiment is: ``docs/design.md``, "Experiments".
 
 * :mod:`~fleet_rl.fleet.config`: structured-config schemas (Hydra ConfigStore);
 * :mod:`~fleet_rl.fleet.agents`: a fleet's environments and task specs;

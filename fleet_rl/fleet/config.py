@@ -5,7 +5,7 @@ group file and command-line override is merged into these dataclasses: a misspel
 the wrong type fails while Hydra composes the config, before any compute. :func:`validate` checks
 the values (ranges, agent indices, env parameters) the schema cannot express, also before compute.
 
-An experiment (design.md §6) is a configuration of one loop:
+An experiment (``docs/design.md``, "Experiments") is a configuration of one loop:
 
 * ``env.agents``: every agent's environment parameters (agent 0 is the target);
 * ``experiment.learners``: the agents that act and learn in this run; the others are fleet agents
@@ -139,7 +139,7 @@ class OptimConfig:
     plateau: float = 0.01  # the expected return below which a search counts as stuck
     unit_steps: bool = False  # L-BFGS line searches start at the full step after the first
     # torch.compile the rollout steps: 1.4-2.5x faster per step, 30-90 s to compile, equal to eager to rounding;
-    # opt-in: whether its runs learn as well as eager ones is not settled (README, "Experiments and sweeps")
+    # opt-in: on a whole trial its compile time is not repaid (docs/benchmarks.md, "Lockstep trials")
     compile: bool = False
 
 

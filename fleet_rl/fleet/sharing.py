@@ -1,4 +1,4 @@
-"""Sharing strategies: which agents' samples a learner's model sees (design.md §6).
+"""Sharing strategies: which agents' samples a learner's model sees (``docs/design.md``, "Experiments").
 
 * ``own``: the learner's samples only (target-only PILCO);
 * ``all``: every agent's samples (one pooled process, or a dependent GP over all agents);

@@ -8,7 +8,7 @@ Episode 0 is random for every learner. Then, at each episode ``k >= 1``:
    policies side by side in lockstep (:func:`~fleet_rl.pilco.lockstep.lockstep_map`);
 2. every learner runs its policy once in its own environment and adds the samples to its data.
 
-The seven experiments of design.md §6 are configurations of this loop (see
+The experiments (``docs/design.md``, "Experiments") are configurations of this loop (see
 :mod:`fleet_rl.fleet.config`); a fleet agent's pre-training is a one-learner ``own`` trial.
 """
 

@@ -105,13 +105,12 @@ class DependentGP(torch.nn.Module):
             output's signal variance: ``K_mm + inducing_jitter * alpha_e^2 I`` (pilco-matlab's FITC
             adds an absolute ``1e-6``). Without it ``K_mm`` of a smooth output (long lengthscales,
             300 of thousands of points) has condition numbers near ``1e16``; the weights
-            ``K_mm^{-1} - Σ^{-1}`` then reach ``1e15`` and the moment-matched variance loses all
-            its digits (it came out as ``-0.25`` in a cart-pole fleet run). The default ``1e-8``
-            bounds the condition number by about ``1 + 1e8 m``, and keeps the ridge's own
-            perturbation at the size of FITC's approximation error on the models checked (README, "The
-            model"; ``1e-6``, the default until 2026-12-16, moved pendulum expected returns by up to
-            ``1e-2`` relative).
-            ``0`` gives the plain FITC, which equals the exact GP when every point is inducing.
+            ``K_mm^{-1} - Σ^{-1}`` then reach ``1e15`` and the moment-matched variance can lose all
+            its digits (even its sign). The default ``1e-8`` bounds the condition number by about
+            ``1 + 1e8 m`` and keeps the ridge's own perturbation at the size of FITC's
+            approximation error on the models checked; a larger ridge perturbs more (linearly in
+            it; ``docs/settings.md``, "FITC's ridge"). ``0`` gives the plain FITC, which equals the
+            exact GP when every point is inducing.
 
     Shapes:
         ``fit(inputs [n, D], targets [n, E], agents [n])``;

@@ -1,4 +1,4 @@
-"""Exact moment matching of SE-kernel GP predictions at Gaussian inputs (design.md §3).
+"""Exact moment matching of SE-kernel GP predictions at Gaussian inputs (``docs/design.md``, "Moment matching").
 
 For an input ``x ~ N(m, S)`` and "training" set ``X [n, D]`` with weights ``beta_e [n]``:
 
@@ -91,7 +91,7 @@ def _first_of_pairs(x: torch.Tensor, pa: torch.Tensor) -> torch.Tensor:
     Under :func:`torch.compile`, by slices and expansions instead of an index tensor: their
     backward passes are slices and sums, where the indexed form's is a scatter-add, which torch
     2.13's inductor miscompiled on CPU for ``E = 1`` (writing out of bounds). The values are the
-    same bits either way; eagerly the index keeps the gradients' rounding of earlier versions.
+    same bits either way; eagerly the index keeps its own rounding of the gradients.
     """
     if not torch.compiler.is_compiling():
         return x[:, pa]

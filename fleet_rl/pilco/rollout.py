@@ -1,4 +1,6 @@
-"""Moment-matched propagation of a Gaussian state through policy and dynamics GP (design.md §4).
+"""Moment-matched propagation of a Gaussian state through policy and dynamics GP.
+
+The maths: ``docs/design.md``, "The policy and its search".
 
 One step, for ``s_t ~ N(μ_t, Σ_t)``:
 

@@ -82,9 +82,9 @@ def optimise_policy(
             stops there.
         unit_steps: scale only each round's first (steepest-descent) step by ``lbfgs_lr`` and start
             the later line searches at the full quasi-Newton step, as L-BFGS is designed to. With
-            ``False`` (the default, what Figures 1 and 2 ran) every line search starts at
-            ``lbfgs_lr`` times the step, so each iteration costs at least two rollouts and a round
-            ends on its evaluation limit sooner (the cart-pole experiments now use ``"minimize"``).
+            ``False`` (the default) every line search starts at ``lbfgs_lr`` times the step, so
+            each iteration costs at least two rollouts and a round ends on its evaluation limit
+            sooner.
 
     ``compile=True`` evaluates the rollouts with :func:`torch.compile` d steps (the rollout's
     ``compile``): the same formulas at a fraction of the cost per step, after 30-90 s of
