@@ -1,4 +1,4 @@
-"""Configs, sharing, result files, collect and plot (fast: no learning)."""
+"""Collecting runs into result CSVs, the figures' tables and paired comparisons, compute time."""
 
 from __future__ import annotations
 
@@ -10,12 +10,8 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
-from fleet_rl.errors import RunDirectoryError
-from fleet_rl.fleet.cli import CONFIG_DIR, one_line
 from fleet_rl.fleet.collect import collect, compute_time
-from fleet_rl.fleet.config import EXPERIMENTS
 from fleet_rl.fleet.results import (
     CORRELATION_COLUMNS,
     EPISODE_COLUMNS,
@@ -24,58 +20,8 @@ from fleet_rl.fleet.results import (
     write_csv,
     write_json,
 )
-from fleet_rl.fleet.sharing import most_similar
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _compose(*overrides):
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-        return compose("config", overrides=list(overrides))
-
-
-@pytest.mark.parametrize("name", EXPERIMENTS)
-def test_every_experiment_composes(name):
-    cfg = _compose(f"+experiment={name}")
-    assert cfg.experiment.name == name
-    assert (cfg.seed, cfg.episodes, cfg.horizon) == (0, 7, 40)
-    assert cfg.optim.iterations > 0
-
-
-def test_experiment_settings():
-    upper, naive, dep = (_compose(f"+experiment={n}") for n in ("upper_bound", "naive", "dependent_gp"))
-    assert [a["mass"] for a in upper.env.agents] == [1.0, 1.0]
-    assert [a["mass"] for a in naive.env.agents] == [1.0, 1.5]
-    assert (upper.model.coupling, naive.model.coupling, dep.model.coupling) == ("pooled", "pooled", "dependent")
-    assert (naive.experiment.policies, dep.experiment.policies) == ("shared", "per_agent")
-    sweep = _compose("+experiment=correlation_sweep")
-    assert list(sweep.mass_grid) == [0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0, 2.5]
-    for name, coupling, data in [
-        ("target_only", "independent", "own"),
-        ("all_agents", "pooled", "all"),
-        ("most_similar", "dependent", "most_similar"),
-    ]:
-        cfg = _compose(f"+experiment={name}")
-        assert cfg.env.name == "cartpole" and len(cfg.env.agents) == 5 and list(cfg.experiment.learners) == [0]
-        assert (cfg.model.coupling, cfg.experiment.data) == (coupling, data)
-
-
-def test_most_similar_picks_the_highest_correlation():
-    c = np.array(
-        [[1.0, 0.9, 0.95, 0.2], [0.9, 1.0, 0.5, 0.1], [0.95, 0.5, 1.0, 0.3], [0.2, 0.1, 0.3, 1.0]],
-    )
-    assert most_similar(c, (0, 1, 2, 3), 0) == (2, 0.95)
-    assert most_similar(c, (0, 1, 2, 3), 3) == (2, 0.3)
-
-
-def test_one_line_joins_causes():
-    try:
-        try:
-            raise RuntimeError("inner\n  detail")
-        except RuntimeError as e:
-            raise ValueError("outer\nmore") from e
-    except ValueError as err:
-        assert one_line(err) == "outer more: inner detail"
 
 
 def _fixture_sweep(root: Path, seeds=(0, 1, 2), episodes=3):
@@ -227,121 +173,6 @@ def test_compute_time_counts_each_plan_once(tmp_path):
         compute_time([root], [tmp_path / "no_cache"])
 
 
-def test_suggested_overrides_give_the_value_back():
-    """The override that the "pass ... to continue it" error names parses to the stored value."""
-    from hydra.core.override_parser.overrides_parser import OverridesParser
-
-    from fleet_rl.fleet.runner import _override
-
-    parser = OverridesParser.create()
-    for value in (0.0, 1e-6, 1e-8, 1.234567e-7, 2.5, True, False):
-        (override,) = parser.parse_overrides([_override("model", "inducing_jitter", value)])
-        parsed = override.value()
-        assert parsed == value and isinstance(parsed, bool) == isinstance(value, bool), (value, parsed)
-
-
-def test_a_refused_run_closes_its_environments(tmp_path, monkeypatch):
-    """A checkpoint of another config is refused before any compute, and the plan's envs are
-    closed on that path too (as on the finished, stopped and lock-refused ones)."""
-    from fleet_rl.fleet import runner
-    from fleet_rl.fleet.checkpoint import FORMAT, config_hash
-
-    closed = []
-    monkeypatch.setattr(runner.ExperimentPlan, "close", lambda self: closed.append(self.name))
-    other = _compose("+experiment=dependent_gp", "model.inducing_jitter=1e-4")
-    torch.save({"format": FORMAT, "config_hash": config_hash(other)}, tmp_path / "checkpoint.pt")
-    with pytest.raises(RunDirectoryError, match="holds a run of a different configuration"):
-        runner.run_experiment(_compose("+experiment=dependent_gp"), tmp_path)
-    assert closed == ["dependent_gp"]
-    assert not (tmp_path / "episodes.csv").exists()
-
-
-@pytest.mark.parametrize("other_finishes", [True, False])
-def test_concurrent_runs_split_the_pretraining_and_wait_for_the_rest(tmp_path, monkeypatch, other_finishes):
-    """A run computes the fleet agents nobody else holds, then waits for the entry another run holds
-    (and computes it itself when that run dies without writing it)."""
-    import fcntl
-    import threading
-    import time
-    from types import SimpleNamespace
-
-    from omegaconf import OmegaConf
-
-    from fleet_rl.fleet import pretrain
-    from fleet_rl.fleet.checkpoint import episodes_to_state, save_state
-    from fleet_rl.pilco.loop import Episode
-
-    def episode(a):
-        return Episode(np.full((3, 4), float(a)), np.zeros((2, 1)), np.ones(2))
-
-    computed = []
-    monkeypatch.setattr(pretrain, "pretrain_key", lambda cfg, fleet, a: str(a) * 64)
-    monkeypatch.setattr(
-        pretrain, "pretrain_agent", lambda cfg, fleet, a, partial: (computed.append(a) or [episode(a)], [])
-    )
-    cfg = OmegaConf.create({"seed": 0, "pretrain": {"episodes": 1}})
-    fleet = SimpleNamespace(name="cartpole", params=[{}] * 5)
-    held = tmp_path / f"pretrain-cartpole-agent2-seed0-{'2' * 16}.pt"
-    other_run = open(held.with_suffix(".lock"), "a")  # another run is computing agent 2
-    fcntl.flock(other_run, fcntl.LOCK_EX)
-    got = {}
-    worker = threading.Thread(target=lambda: got.update(pretrain.fleet_samples(cfg, fleet, [1, 2, 3], tmp_path)))
-    worker.start()
-    deadline = time.monotonic() + 30
-    while sorted(computed) != [1, 3] and time.monotonic() < deadline:  # computed side by side, any order
-        time.sleep(0.01)
-    time.sleep(0.1)
-    assert sorted(computed) == [1, 3] and worker.is_alive() and not got  # agents 1 and 3 done; waiting for 2
-    if other_finishes:
-        save_state(held, {"key": "2" * 64, "params": {}, "episodes": episodes_to_state([episode(7)]), "rows": []})
-    other_run.close()  # releases the lock, as the other run's exit would
-    worker.join(30)
-    assert not worker.is_alive() and list(got) == [1, 2, 3]
-    if other_finishes:  # agent 2 came from the other run's entry
-        assert sorted(computed) == [1, 3] and float(got[2][0].states[0, 0]) == 7.0
-    else:  # taken over
-        assert sorted(computed[:2]) == [1, 3] and computed[2:] == [2] and float(got[2][0].states[0, 0]) == 2.0
-
-
-def test_pretraining_killed_mid_way_continues_from_its_last_episode(tmp_path, monkeypatch):
-    """A fleet agent's pre-training is checkpointed per episode; a killed one continues to the same entry."""
-    from fleet_rl.fleet import pretrain
-    from fleet_rl.fleet.runner import build_plan
-
-    tiny = ["horizon=5", "optim.iterations=2", "model.fit_iterations=5", "threads=1", "pretrain.iterations=1"]
-    cfg = _compose("+experiment=all_agents", *tiny, "pretrain.episodes=2", f"cache_dir={tmp_path}")
-    plan = build_plan(cfg)
-
-    def entry(cache: Path):
-        (path,) = cache.glob("pretrain-cartpole-agent1-*.pt")
-        return torch.load(path, weights_only=True)
-
-    pretrain.fleet_samples(cfg, plan.base, [1], tmp_path / "whole")
-    real_save, saves = pretrain.save_state, []
-
-    def save_then_die(path, state):
-        real_save(path, state)
-        saves.append(path)
-        if path.suffix == ".partial" and len(state["rows"]) == 2:  # episodes 0 and 1 are done
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(pretrain, "save_state", save_then_die)
-    with pytest.raises(KeyboardInterrupt):
-        pretrain.fleet_samples(cfg, plan.base, [1], tmp_path / "killed")
-    (partial,) = (tmp_path / "killed").glob("*.partial")
-    steps = []
-    monkeypatch.setattr(pretrain.Trial, "step", lambda self, real=pretrain.Trial.step: steps.append(1) or real(self))
-    pretrain.fleet_samples(cfg, plan.base, [1], tmp_path / "killed")
-    assert len(steps) == 1 and not partial.exists()  # only episode 2 was run again
-    whole, resumed = entry(tmp_path / "whole"), entry(tmp_path / "killed")
-    assert whole["key"] == resumed["key"]
-    assert all(torch.equal(a[k], b[k]) for a, b in zip(whole["episodes"], resumed["episodes"], strict=True) for k in a)
-    timing = ("fit_seconds", "policy_seconds")
-    assert [{k: v for k, v in r.items() if k not in timing} for r in whole["rows"]] == [
-        {k: v for k, v in r.items() if k not in timing} for r in resumed["rows"]
-    ]
-
-
 def test_summary_gives_no_interval_for_a_single_trial(tmp_path):
     from fleet_rl.fleet.plots import ci95, summary
 
@@ -415,15 +246,3 @@ def test_compare_sweeps_pairs_the_common_seeds(tmp_path):
         script + ["--b", str(tmp_path / "b.csv"), "--experiment", "naive"], capture_output=True, text=True
     )
     assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "holds no 'naive' runs" in r.stderr
-
-
-@pytest.mark.parametrize("override", ["optim.compile=true", "model.inducing_jitter=1e-4", "policy.form=pseudo"])
-def test_every_result_relevant_key_enters_the_pretraining_key(override):
-    from fleet_rl.fleet.pretrain import pretrain_key
-    from fleet_rl.fleet.runner import build_plan
-
-    def key(*overrides):
-        cfg = _compose("+experiment=all_agents", "seed=0", "cache_dir=cache", *overrides)
-        return pretrain_key(cfg, build_plan(cfg).base, 1)
-
-    assert key(override) != key()

@@ -1,0 +1,50 @@
+"""Composing the experiments' configs, their settings, and the command line's one-line errors."""
+
+from __future__ import annotations
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+from fleet_rl.fleet.cli import CONFIG_DIR, one_line
+from fleet_rl.fleet.config import EXPERIMENTS
+
+
+def _compose(*overrides):
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        return compose("config", overrides=list(overrides))
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_every_experiment_composes(name):
+    cfg = _compose(f"+experiment={name}")
+    assert cfg.experiment.name == name
+    assert (cfg.seed, cfg.episodes, cfg.horizon) == (0, 7, 40)
+    assert cfg.optim.iterations > 0
+
+
+def test_experiment_settings():
+    upper, naive, dep = (_compose(f"+experiment={n}") for n in ("upper_bound", "naive", "dependent_gp"))
+    assert [a["mass"] for a in upper.env.agents] == [1.0, 1.0]
+    assert [a["mass"] for a in naive.env.agents] == [1.0, 1.5]
+    assert (upper.model.coupling, naive.model.coupling, dep.model.coupling) == ("pooled", "pooled", "dependent")
+    assert (naive.experiment.policies, dep.experiment.policies) == ("shared", "per_agent")
+    sweep = _compose("+experiment=correlation_sweep")
+    assert list(sweep.mass_grid) == [0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0, 2.5]
+    for name, coupling, data in [
+        ("target_only", "independent", "own"),
+        ("all_agents", "pooled", "all"),
+        ("most_similar", "dependent", "most_similar"),
+    ]:
+        cfg = _compose(f"+experiment={name}")
+        assert cfg.env.name == "cartpole" and len(cfg.env.agents) == 5 and list(cfg.experiment.learners) == [0]
+        assert (cfg.model.coupling, cfg.experiment.data) == (coupling, data)
+
+
+def test_one_line_joins_causes():
+    try:
+        try:
+            raise RuntimeError("inner\n  detail")
+        except RuntimeError as e:
+            raise ValueError("outer\nmore") from e
+    except ValueError as err:
+        assert one_line(err) == "outer more: inner detail"
