@@ -201,3 +201,17 @@ def test_marginal_likelihood_matches_gpytorch_and_gradcheck():
 def test_bad_sparse_settings(kwargs, msg):
     with pytest.raises(ValueError, match=msg):
         DependentGP(2, **kwargs)
+
+
+def test_fitc_settings_are_arguments_not_attributes_to_change():
+    x, y, t = icm_data(0.8, n=30)
+    m = DependentGP(2, num_inducing=20).fit(x, y, t)
+    with pytest.raises(AttributeError):
+        m.num_inducing = 10
+    idx, _ = m.sparse_posterior(num_inducing=10)
+    assert len(idx) == 10 and len(m.sparse_posterior()[0]) == 20  # the call's own settings; the model's unchanged
+    assert m.predictive_terms(0, sparse=True, num_inducing=10).inputs.shape[0] == 10
+    with pytest.raises(TypeError, match="unknown FITC setting"):
+        m.predictive_terms(0, sparse=True, jitter=1e-6)
+    with pytest.raises(ValueError, match="inducing_jitter"):
+        m.sparse_posterior(inducing_jitter=-1.0)

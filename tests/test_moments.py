@@ -41,7 +41,7 @@ def test_pooled_equals_single_task_to_1e10():
         torch.testing.assert_close(a, b, atol=1e-10, rtol=0)
 
 
-def _dependent_model():
+def _dependent_model(**settings):
     g = torch.Generator().manual_seed(5)
     n, d = 60, 3
     x = torch.randn(n, d, generator=g)
@@ -49,7 +49,7 @@ def _dependent_model():
     y = torch.stack([torch.sin(x[:, 0]) + 0.2 * t, torch.cos(x[:, 1]) * x[:, 2]], -1)
     y = y + 0.05 * torch.randn(n, 2, generator=g)
     corr = torch.tensor([[1.0, 0.8, 0.3], [0.8, 1.0, 0.5], [0.3, 0.5, 1.0]])
-    m = DependentGP(3).set_data(x, y, t)
+    m = DependentGP(3, **settings).set_data(x, y, t)
     m.set_hyperparameters(
         lengthscales=torch.tensor([[1.0, 1.5, 2.0], [1.8, 0.9, 1.2]]),
         signal_variances=torch.tensor([1.0, 0.6]),
@@ -193,14 +193,13 @@ def test_sparse_with_all_points_inducing_equals_full_model():
     m = _dependent_model()
     mean, cov = torch.tensor([0.1, -0.2, 0.3]), 0.2 * torch.eye(3)
     full = moment_match(m.predictive_terms(2, sparse=False), mean[None], cov[None])
-    m.num_inducing = 60  # every training point is inducing
-    m.inducing_jitter = 0.0  # plain FITC
-    sparse = moment_match(m.predictive_terms(2, sparse=True), mean[None], cov[None])
-    for a, b in zip(full, sparse, strict=True):
+    every = {"num_inducing": 60}  # every training point is inducing
+    sparse = moment_match(m.predictive_terms(2, sparse=True, inducing_jitter=0.0, **every), mean[None], cov[None])
+    for a, b in zip(full, sparse, strict=True):  # plain FITC on every point: the exact GP
         torch.testing.assert_close(a, b, atol=1e-8, rtol=0)
-    for jitter, atol in ((1e-8, 1e-6), (1e-6, 1e-4)):  # the default ridge (and the former one) is a small
-        m.inducing_jitter = jitter  # perturbation, linear in the ridge: 1.1e-7 (and 1.1e-5) here
-        ridged = moment_match(m.predictive_terms(2, sparse=True), mean[None], cov[None])
+    for jitter, atol in ((1e-8, 1e-6), (1e-6, 1e-4)):  # the ridge is a small perturbation, linear in
+        terms = m.predictive_terms(2, sparse=True, inducing_jitter=jitter, **every)  # it: 1.1e-7 (1.1e-5)
+        ridged = moment_match(terms, mean[None], cov[None])
         for a, b in zip(full, ridged, strict=True):
             torch.testing.assert_close(a, b, atol=atol, rtol=0)
 
@@ -213,7 +212,7 @@ def _ill_conditioned_fitc(jitter):
     return m, d["input_mean"], d["input_cov"]
 
 
-@pytest.mark.parametrize("jitter", [1e-8, 1e-6])  # the default, and the default until 2026-12-16
+@pytest.mark.parametrize("jitter", [1e-8, 1e-6])  # the default, and a hundred times it
 def test_inducing_ridge_keeps_the_digits_of_an_ill_conditioned_fitc(jitter):
     # all_agents seed 2, episode 2: 300 of 1360 near-duplicate cart-pole inputs; output 2's
     # lengthscales are long, so plain FITC's K_mm^{-1} - Σ^{-1} reaches 1e11-1e15, its size set by
@@ -232,10 +231,8 @@ def test_inducing_ridge_keeps_the_digits_of_an_ill_conditioned_fitc(jitter):
 
 
 def test_sparse_is_the_default_above_the_threshold():
-    m = _dependent_model()
-    assert not m.uses_sparse()
-    m.sparse_threshold, m.num_inducing = 40, 30
-    m.set_hyperparameters()  # invalidates the caches
+    assert not _dependent_model().uses_sparse()
+    m = _dependent_model(sparse_threshold=40, num_inducing=30)
     assert m.uses_sparse()
     terms = m.predictive_terms(0)
     assert terms.inputs.shape == (30, 3) and terms.k_inv.shape == (2, 30, 30)
@@ -245,7 +242,7 @@ def test_sparse_is_the_default_above_the_threshold():
 
 def test_predict_moments_reuses_its_terms_until_the_model_changes():
     """The public one-call path keeps its prepared terms per agent; new hyperparameters, data or
-    FITC settings give the moments of the new model."""
+    data give the moments of the new model."""
     m = _dependent_model()
     mean, cov = torch.tensor([0.1, -0.2, 0.3]), 0.05 * torch.eye(3)
 
@@ -258,7 +255,6 @@ def test_predict_moments_reuses_its_terms_until_the_model_changes():
     m.set_hyperparameters(lengthscales=torch.tensor([[2.0, 1.5, 2.0], [1.8, 0.9, 1.2]]))
     changed = m.predict_moments(mean, cov, agent=1)[0]
     assert not torch.equal(changed, first) and torch.equal(changed, fresh(1))
-    m.num_inducing = 20
     assert torch.equal(m.predict_moments(mean, cov, agent=1, sparse=True)[0], fresh(1, sparse=True))
 
 

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import math
 import threading
-from dataclasses import dataclass
 from enum import Enum
 
 import gpytorch
@@ -30,10 +29,12 @@ import torch
 from gpytorch.constraints import GreaterThan, Positive
 from gpytorch.kernels import RBFKernel, ScaleKernel
 
-from fleet_rl._checks import as_float64, finite_grads, gaussian_input, one_of, reject_trial_point
+from fleet_rl._checks import as_float64, gaussian_input, one_of
 from fleet_rl.kernels import SphericalCoregionalizationKernel
-from fleet_rl.models.exact_mll import CholeskyError, exact_mll, robust_cholesky, se_ard
+from fleet_rl.models.exact_mll import exact_mll, robust_cholesky
+from fleet_rl.models.fit import fit_marginal_likelihood
 from fleet_rl.models.moments import PredictiveTerms, moment_match, prepare
+from fleet_rl.models.posterior import Posterior, agent_terms, exact_posterior, fitc_posterior, inducing_subset
 
 __all__ = ["DependentGP", "Coupling", "Posterior"]
 
@@ -52,21 +53,6 @@ class Coupling(str, Enum):
 _GPYTORCH_SETTINGS = threading.RLock()
 
 
-@dataclass(frozen=True)
-class Posterior:
-    """Factorisation of the training kernel, per output ``e``.
-
-    Attributes:
-        chol: ``[E, n, n]`` lower Cholesky factor of ``K_e + (sigma_e^2 + jitter) I``.
-        beta: ``[E, n]`` weights ``K_e^{-1} y_e``.
-        k_inv: ``[E, n, n]`` inverse kernel matrices ``K_e^{-1}``.
-    """
-
-    chol: torch.Tensor
-    beta: torch.Tensor
-    k_inv: torch.Tensor
-
-
 class _BatchedExactGP(gpytorch.models.ExactGP):
     """GPyTorch exact GP batched over the ``E`` outputs; inputs ``[E, n, D + 1]``."""
 
@@ -77,6 +63,17 @@ class _BatchedExactGP(gpytorch.models.ExactGP):
 
     def forward(self, x):
         return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
+
+
+def _check_fitc(sparse_threshold, num_inducing, inducing_seed, inducing_jitter) -> None:
+    if sparse_threshold is not None and (not isinstance(sparse_threshold, int) or sparse_threshold < 0):
+        raise ValueError(f"sparse_threshold must be None or a non-negative integer, got {sparse_threshold!r}")
+    if isinstance(num_inducing, bool) or not isinstance(num_inducing, int) or num_inducing < 1:
+        raise ValueError(f"num_inducing must be a positive integer, got {num_inducing!r}")
+    if isinstance(inducing_seed, bool) or not isinstance(inducing_seed, int):
+        raise ValueError(f"inducing_seed must be an integer, got {inducing_seed!r}")
+    if not (isinstance(inducing_jitter, int | float) and math.isfinite(inducing_jitter) and inducing_jitter >= 0):
+        raise ValueError(f"inducing_jitter must be a finite number >= 0, got {inducing_jitter!r}")
 
 
 class DependentGP(torch.nn.Module):
@@ -148,18 +145,9 @@ class DependentGP(torch.nn.Module):
         self.snr_max = float(snr_max)
         self.lengthscale_max = float(lengthscale_max)
         self._initial_correlation = initial_correlation
-        if sparse_threshold is not None and (not isinstance(sparse_threshold, int) or sparse_threshold < 0):
-            raise ValueError(f"sparse_threshold must be None or a non-negative integer, got {sparse_threshold!r}")
-        if not isinstance(num_inducing, int) or num_inducing < 1:
-            raise ValueError(f"num_inducing must be a positive integer, got {num_inducing!r}")
-        self.sparse_threshold = sparse_threshold
-        self.num_inducing = int(num_inducing)
-        self.inducing_seed = int(inducing_seed)
-        if not (isinstance(inducing_jitter, int | float) and math.isfinite(inducing_jitter) and inducing_jitter >= 0):
-            raise ValueError(f"inducing_jitter must be a finite number >= 0, got {inducing_jitter!r}")
-        self.inducing_jitter = float(inducing_jitter)
+        _check_fitc(sparse_threshold, num_inducing, inducing_seed, inducing_jitter)
+        self._fitc = (sparse_threshold, int(num_inducing), int(inducing_seed), float(inducing_jitter))
         self._sparse: Posterior | None = None
-        self._sparse_settings: tuple | None = None
         self._inducing: torch.Tensor | None = None
         self._gp: _BatchedExactGP | None = None
         self._posterior: Posterior | None = None
@@ -233,6 +221,26 @@ class DependentGP(torch.nn.Module):
         return self._gp
 
     # ------------------------------------------------------------------ accessors
+    @property
+    def sparse_threshold(self) -> int | None:
+        """Moment matching uses FITC above this many training samples (``None``: never)."""
+        return self._fitc[0]
+
+    @property
+    def num_inducing(self) -> int:
+        """FITC's number of inducing inputs ``M``."""
+        return self._fitc[1]
+
+    @property
+    def inducing_seed(self) -> int:
+        """Seed of FITC's random subset of inducing inputs."""
+        return self._fitc[2]
+
+    @property
+    def inducing_jitter(self) -> float:
+        """FITC's ridge on ``K_mm``, relative to each output's signal variance."""
+        return self._fitc[3]
+
     @property
     def task_kernel(self) -> SphericalCoregionalizationKernel:
         return self._require_data().covar_module.kernels[1]
@@ -406,49 +414,16 @@ class DependentGP(torch.nn.Module):
             ``self``.
         """
         self.set_data(inputs, targets, agents)
-        gp = self._require_data()
-        params = [p for p in gp.parameters() if p.requires_grad]
-        n = self.train_inputs.shape[0]
-        opt = torch.optim.LBFGS(params, lr=1.0, max_iter=self.fit_iterations, line_search_fn="strong_wolfe")
-        best = {"loss": math.inf, "state": None}
-
-        def closure():
-            opt.zero_grad()
-            try:
-                loss = (-self.marginal_log_likelihood() + self.penalty()) / n
-                if not torch.isfinite(loss):
-                    raise FloatingPointError("marginal likelihood became non-finite during the fit")
-                loss.backward()
-                if not finite_grads(params):
-                    raise FloatingPointError("non-finite marginal-likelihood gradient during the fit")
-            except (FloatingPointError, CholeskyError):
-                if best["state"] is None:
-                    raise  # the starting point itself is broken: say so
-                # a line-search trial point left the region where the likelihood is defined (e.g. an
-                # overflowing lengthscale)
-                return reject_trial_point(opt)
-            if loss.item() < best["loss"]:
-                best["loss"] = loss.item()
-                best["state"] = {k: v.detach().clone() for k, v in gp.state_dict().items()}
-            return loss
-
-        opt.step(closure)
-        if best["state"] is not None:
-            gp.load_state_dict(best["state"])
+        fit_marginal_likelihood(self, self.fit_iterations)
         self._invalidate()
         return self
 
     # ------------------------------------------------------------------ prediction
     def posterior(self) -> Posterior:
-        """Cached factorisation ``(chol, beta, K^{-1})`` of the current model (``[E, n, n]`` etc.)."""
+        """Cached exact factorisation ``(chol, beta, K^{-1})`` of the current model (``[E, n, n]``
+        etc.; :func:`~fleet_rl.models.posterior.exact_posterior`)."""
         if self._posterior is None:
-            with torch.no_grad():
-                chol = self._cholesky(self._noisy_kernel())
-                y = self._require_data().train_targets.unsqueeze(-1)
-                beta = torch.cholesky_solve(y, chol).squeeze(-1)
-                eye = torch.eye(chol.shape[-1], dtype=chol.dtype).expand_as(chol)
-                k_inv = torch.cholesky_solve(eye, chol)
-            self._posterior = Posterior(chol=chol, beta=beta, k_inv=k_inv)
+            self._posterior = exact_posterior(self)
         return self._posterior
 
     def predict(self, inputs, agent, observation_noise: bool = False):
@@ -496,55 +471,39 @@ class DependentGP(torch.nn.Module):
         """Whether :meth:`predictive_terms` uses the FITC approximation by default."""
         return self.sparse_threshold is not None and self.train_inputs.shape[0] > self.sparse_threshold
 
-    def sparse_posterior(self, inducing: torch.Tensor | None = None) -> tuple[torch.Tensor, Posterior]:
-        """FITC factorisation: ``(inducing indices [M], Posterior(chol, beta [E, M], k_inv [E, M, M]))``.
-
-        ``beta = Σ^{-1} K_mn Λ^{-1} y`` and ``k_inv = K_mm^{-1} - Σ^{-1}`` with
-        ``Σ = K_mm + K_mn Λ^{-1} K_nm`` and ``Λ = diag(K_nn - Q_nn) + σ^2 I``, where ``K_mm`` carries
-        the ridge ``inducing_jitter * alpha_e^2 I``; with every training point inducing and no
-        ridge this is the exact GP.
+    def sparse_posterior(self, inducing: torch.Tensor | None = None, **fitc) -> tuple[torch.Tensor, Posterior]:
+        """FITC factorisation: ``(inducing indices [M], Posterior(chol, beta [E, M], k_inv [E, M, M]))``
+        (:func:`~fleet_rl.models.posterior.fitc_posterior`).
 
         Args:
-            inducing: optional ``[M]`` indices of training points to use as inducing inputs.
+            inducing: optional ``[M]`` indices of training points to use as inducing inputs
+                (default: a random subset of ``num_inducing``, seeded by ``inducing_seed``).
+            **fitc: ``num_inducing``, ``inducing_seed``, ``inducing_jitter`` for this call instead
+                of the model's own; the model's own result is cached.
         """
-        default = inducing is None
-        settings = (self.num_inducing, self.inducing_seed, self.inducing_jitter)  # may be changed after init
-        if default and self._sparse is not None and self._sparse_settings == settings:
+        settings = self._fitc_settings(fitc)
+        default = inducing is None and settings == self._fitc_settings({})
+        if default and self._sparse is not None:
             return self._inducing, self._sparse
-        n = self.train_inputs.shape[0]
+        num_inducing, seed, jitter = settings
         if inducing is None:
-            g = torch.Generator().manual_seed(self.inducing_seed)
-            m = min(self.num_inducing, n)
-            inducing = torch.randperm(n, generator=g)[:m].sort().values
-        inducing = torch.as_tensor(inducing).long()
-        with torch.no_grad():
-            x, t = self.train_inputs, self.train_agents
-            corr = self.task_kernel.covar_matrix.detach().expand(self.num_outputs, self.num_agents, self.num_agents)
-            ls, sf2, sn2 = self.lengthscales.detach(), self.signal_variances.detach(), self.noise_variances.detach()
-            z, tz = x[inducing], t[inducing]
-            e_idx = torch.arange(self.num_outputs)[:, None, None]
-            kmm = se_ard(z, z, ls, sf2) * corr[e_idx, tz[None, :, None], tz[None, None, :]]
-            kmm = kmm + torch.diag_embed((self.inducing_jitter * sf2)[:, None].expand(-1, len(inducing)))
-            kmn = se_ard(z, x, ls, sf2) * corr[e_idx, tz[None, :, None], t[None, None, :]]
-            lm = self._cholesky(kmm)
-            v = torch.linalg.solve_triangular(lm, kmn, upper=False)  # [E, M, n]
-            knn = sf2[:, None] * corr[torch.arange(self.num_outputs)[:, None], t[None, :], t[None, :]]
-            lam = (knn - (v * v).sum(-2)).clamp(min=0.0) + sn2[:, None]  # [E, n]
-            a = torch.eye(len(inducing), dtype=x.dtype) + (v / lam.unsqueeze(-2)) @ v.mT
-            la = self._cholesky(a)
-            y = self._require_data().train_targets  # [E, n]
-            w = torch.cholesky_solve(((v / lam.unsqueeze(-2)) @ y.unsqueeze(-1)), la)  # A^{-1} V Λ^{-1} y
-            beta = torch.linalg.solve_triangular(lm.mT, w, upper=True).squeeze(-1)  # [E, M]
-            eye = torch.eye(len(inducing), dtype=x.dtype).expand_as(a)
-            mid = eye - torch.cholesky_solve(eye, la)  # I - A^{-1}
-            lm_inv = torch.linalg.solve_triangular(lm, eye, upper=False)
-            k_inv = lm_inv.mT @ mid @ lm_inv
-            post = Posterior(chol=lm, beta=beta, k_inv=0.5 * (k_inv + k_inv.mT))
+            inducing = inducing_subset(self.train_inputs.shape[0], num_inducing, seed)
+        inducing, post = fitc_posterior(self, inducing, jitter)
         if default:
-            self._inducing, self._sparse, self._sparse_settings = inducing, post, settings
+            self._inducing, self._sparse = inducing, post
         return inducing, post
 
-    def predictive_terms(self, agent: int, sparse: bool | None = None) -> PredictiveTerms:
+    def _fitc_settings(self, fitc: dict) -> tuple[int, int, float]:
+        unknown = set(fitc) - {"num_inducing", "inducing_seed", "inducing_jitter"}
+        if unknown:
+            raise TypeError(f"unknown FITC setting(s) {sorted(unknown)}")
+        num = fitc.get("num_inducing", self.num_inducing)
+        seed = fitc.get("inducing_seed", self.inducing_seed)
+        jitter = fitc.get("inducing_jitter", self.inducing_jitter)
+        _check_fitc(self.sparse_threshold, num, seed, jitter)
+        return int(num), int(seed), float(jitter)
+
+    def predictive_terms(self, agent: int, sparse: bool | None = None, **fitc) -> PredictiveTerms:
         """Weights and inverse for moment matching the predictions of ``agent``.
 
         The agent's row ``c = C[agent, t_j]`` weights every training (or inducing) point:
@@ -554,27 +513,15 @@ class DependentGP(torch.nn.Module):
         Args:
             agent: the agent whose process predicts.
             sparse: use FITC (:meth:`sparse_posterior`); default :meth:`uses_sparse`.
+            **fitc: FITC settings for this call (:meth:`sparse_posterior`).
         """
         agent = self._agent_index(agent)
         sparse = self.uses_sparse() if sparse is None else sparse
         if sparse:
-            idx, post = self.sparse_posterior()
+            idx, post = self.sparse_posterior(**fitc)
         else:
             idx, post = None, self.posterior()
-        with torch.no_grad():
-            corr = self.task_kernel.covar_matrix.detach().expand(self.num_outputs, self.num_agents, self.num_agents)
-            agents = self.train_agents if idx is None else self.train_agents[idx]
-            inputs = self.train_inputs.detach() if idx is None else self.train_inputs.detach()[idx]
-            c = corr[:, agent, :][:, agents]  # [E, n]
-            return PredictiveTerms(
-                inputs=inputs,
-                beta=c * post.beta,
-                lengthscales=self.lengthscales.detach(),
-                signal_var=self.signal_variances.detach(),
-                k_inv=c.unsqueeze(-1) * post.k_inv * c.unsqueeze(-2),
-                prior_scale=corr[:, agent, agent],
-                noise_var=self.noise_variances.detach(),
-            )
+        return agent_terms(self, agent, idx, post)
 
     def _agent_index(self, agent) -> int:
         a = int(agent)
@@ -609,7 +556,7 @@ class DependentGP(torch.nn.Module):
             raise ValueError(f"mean must be [B, {d}] and cov [B, {d}, {d}], got {tuple(m.shape)}, {tuple(s.shape)}")
         gaussian_input(m, s)
         agent, sparse = self._agent_index(agent), self.uses_sparse() if sparse is None else bool(sparse)
-        key = (agent, sparse, self.num_inducing, self.inducing_seed, self.inducing_jitter)
+        key = (agent, sparse)
         cache = self.__dict__.setdefault("_prepared", {})
         if key not in cache:  # the terms hold until the data or hyperparameters change (_invalidate)
             cache[key] = prepare(self.predictive_terms(agent, sparse))
