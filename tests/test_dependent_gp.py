@@ -215,3 +215,26 @@ def test_fitc_settings_are_arguments_not_attributes_to_change():
         m.predictive_terms(0, sparse=True, jitter=1e-6)
     with pytest.raises(ValueError, match="inducing_jitter"):
         m.sparse_posterior(inducing_jitter=-1.0)
+
+
+@pytest.mark.parametrize(
+    "kwargs, msg",
+    [
+        (dict(fit_iterations=-1), "fit_iterations"),
+        (dict(max_jitter_tries=1.5), "max_jitter_tries"),
+        (dict(noise_floor=-1e-6), "noise_floor"),
+        (dict(snr_max=1.0), "snr_max"),
+        (dict(lengthscale_max=float("nan")), "lengthscale_max"),
+    ],
+)
+def test_bad_model_settings_raise_one_line(kwargs, msg):
+    with pytest.raises(ValueError, match=msg) as info:
+        DependentGP(2, **kwargs)
+    assert "\n" not in str(info.value)
+
+
+def test_a_fractional_agent_index_is_refused():
+    x, y, t = icm_data(0.8, n=20)
+    m = DependentGP(2).fit(x, y, t)
+    with pytest.raises(ValueError, match="integer agent indices"):
+        m.predict(x[:2], 0.5)

@@ -29,7 +29,7 @@ import torch
 from gpytorch.constraints import GreaterThan, Positive
 from gpytorch.kernels import RBFKernel, ScaleKernel
 
-from fleet_rl._checks import as_float64, gaussian_input, one_of
+from fleet_rl._checks import as_float64, gaussian_input, one_of, positive
 from fleet_rl.kernels import SphericalCoregionalizationKernel
 from fleet_rl.models.exact_mll import exact_mll, robust_cholesky
 from fleet_rl.models.fit import fit_marginal_likelihood
@@ -63,6 +63,19 @@ class _BatchedExactGP(gpytorch.models.ExactGP):
 
     def forward(self, x):
         return gpytorch.distributions.MultivariateNormal(self.mean_module(x), self.covar_module(x))
+
+
+def _count(value, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
+    return int(value)
+
+
+def _above_one(value, name: str) -> float:
+    v = positive(value, name)
+    if v <= 1.0:
+        raise ValueError(f"{name} must be a finite number > 1, got {value!r}")
+    return v
 
 
 def _check_fitc(sparse_threshold, num_inducing, inducing_seed, inducing_jitter) -> None:
@@ -139,11 +152,11 @@ class DependentGP(torch.nn.Module):
         self.num_agents = num_agents
         self.coupling = coupling
         self.shared_correlation = shared_correlation
-        self.noise_floor = float(noise_floor)
-        self.max_jitter_tries = int(max_jitter_tries)
-        self.fit_iterations = int(fit_iterations)
-        self.snr_max = float(snr_max)
-        self.lengthscale_max = float(lengthscale_max)
+        self.noise_floor = positive(noise_floor, "noise_floor")
+        self.max_jitter_tries = _count(max_jitter_tries, "max_jitter_tries")
+        self.fit_iterations = _count(fit_iterations, "fit_iterations")
+        self.snr_max = _above_one(snr_max, "snr_max")  # the penalty divides by log(snr_max)
+        self.lengthscale_max = _above_one(lengthscale_max, "lengthscale_max")
         self._initial_correlation = initial_correlation
         _check_fitc(sparse_threshold, num_inducing, inducing_seed, inducing_jitter)
         self._fitc = (sparse_threshold, int(num_inducing), int(inducing_seed), float(inducing_jitter))
@@ -442,7 +455,10 @@ class DependentGP(torch.nn.Module):
         d = self.train_inputs.shape[1]
         if x.shape[1] != d:
             raise ValueError(f"inputs must have {d} columns, got {x.shape[1]}")
-        a = torch.as_tensor(agent).long()
+        a = torch.as_tensor(agent)
+        if a.is_floating_point() and (not torch.isfinite(a).all() or (a != a.round()).any()):
+            raise ValueError(f"agent must hold integer agent indices, got {agent!r}")
+        a = a.long()
         a = a.expand(x.shape[0]) if a.dim() == 0 else a
         if a.shape != (x.shape[0],):
             raise ValueError(f"agent must be an int or a [{x.shape[0]}] tensor, got shape {tuple(a.shape)}")
