@@ -10,6 +10,12 @@ reason; this is the simplest form of it, with glibc's own ``mallopt``. ``scripts
 reports both settings. In two runs the peak memory at ``n = 1600`` stayed under 1 GB with it (976
 and 721 MB; 980 and 1421 MB without); the speed difference was within the machine's noise.
 
+Lockstep runs many problem threads in one process, and glibc gives threads heaps (arenas) of
+their own, up to eight per core, each keeping its own top pad and its own fragments: a lockstep
+sweep of 80 problems grew to 15 GB that way. So the same call also caps the arenas at
+:data:`ARENA_MAX` (as ``MALLOC_ARENA_MAX`` does; one set in the environment is left alone). The
+problem threads mostly wait for each other, so sharing a heap costs them little.
+
 It is called by the entry points (the experiment runner, the benchmark);
 importing the package changes nothing. ``FLEET_RL_MALLOC=default`` in the environment turns it off.
 """
@@ -21,15 +27,18 @@ import ctypes.util
 import os
 import sys
 
-__all__ = ["keep_freed_memory"]
+__all__ = ["ARENA_MAX", "keep_freed_memory"]
 
 _M_TOP_PAD = -2  # from glibc's malloc.h
+_M_ARENA_MAX = -8
 TOP_PAD_BYTES = 256 * 1024 * 1024
+ARENA_MAX = 2
 _done: bool | None = None
 
 
 def keep_freed_memory(top_pad: int = TOP_PAD_BYTES) -> bool:
-    """Ask glibc to keep ``top_pad`` bytes of freed memory mapped (once per process).
+    """Ask glibc to keep ``top_pad`` bytes of freed memory mapped and to use at most
+    :data:`ARENA_MAX` heaps (once per process).
 
     Returns whether the setting took effect (``False`` off Linux/glibc, or when
     ``FLEET_RL_MALLOC=default``).
@@ -49,4 +58,6 @@ def keep_freed_memory(top_pad: int = TOP_PAD_BYTES) -> bool:
     mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
     mallopt.restype = ctypes.c_int
     _done = bool(mallopt(_M_TOP_PAD, int(top_pad)))
+    if "MALLOC_ARENA_MAX" not in os.environ:
+        mallopt(_M_ARENA_MAX, ARENA_MAX)
     return _done

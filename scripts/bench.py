@@ -340,7 +340,7 @@ def bench_batch(args) -> None:
 
 # target-only PILCO in pilco-matlab's scenarios: the pendulum as it was run against
 # pilco-matlab (pseudo-input policy of 20 bases, L-BFGS, 75 iterations, 3 restarts), the cart-pole
-# as the cart-pole experiments run it (conf/scenario/cartpole.yaml)
+# as the cart-pole experiments run it (fleet_rl/conf/scenario/cartpole.yaml)
 _TRIAL_PRESETS = {
     "pendulum": [
         "+experiment=target_only",

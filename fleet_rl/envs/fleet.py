@@ -1,7 +1,8 @@
 """Fleets of swing-up environments: the paper's agent parameters and a builder.
 
 ``PENDULUM_FLEET`` and ``CARTPOLE_FLEET`` are lists of per-agent keyword arguments (agent 0 is
-the target), ``make_fleet`` turns such a list into gymnasium environments.
+the target), read from the experiments' env configs (``fleet_rl/conf/env/``); ``make_fleet`` turns
+such a list into gymnasium environments.
 
 References:
     Fleet Reinforcement Learning using Dependent Gaussian Processes (the paper reproduced here),
@@ -11,8 +12,10 @@ References:
 from __future__ import annotations
 
 from enum import Enum
+from pathlib import Path
 
 import gymnasium as gym
+from omegaconf import OmegaConf
 
 __all__ = [
     "EnvName",
@@ -37,17 +40,18 @@ PENDULUM_ID = "fleet_rl/PendulumSwingUp-v0"
 CARTPOLE_ID = "fleet_rl/CartPoleSwingUp-v0"
 ENV_IDS = {EnvName.pendulum.value: PENDULUM_ID, EnvName.cartpole.value: CARTPOLE_ID}
 
-PENDULUM_FLEET: list[dict] = [{"mass": 1.0}, {"mass": 1.5}]
+_ENV_CONFIGS = Path(__file__).resolve().parents[1] / "conf" / "env"
 
-CARTPOLE_FLEET: list[dict] = [
-    {"pole_length": 0.50, "pole_mass": 0.50, "cart_mass": 0.50},  # 0: target
-    {"pole_length": 0.55, "pole_mass": 0.50, "cart_mass": 0.50},
-    {"pole_length": 0.70, "pole_mass": 0.50, "cart_mass": 0.30},
-    {"pole_length": 0.30, "pole_mass": 0.30, "cart_mass": 0.30},
-    {"pole_length": 0.50, "pole_mass": 0.50, "cart_mass": 0.80},
-]
 
-# by task: the configs' env groups read these (``agents: ${paper_fleet:cartpole}``)
+def _paper_agents(name: str) -> list[dict]:
+    """The agents of ``fleet_rl/conf/env/<name>.yaml``: the one place the paper's fleets are written down."""
+    return [dict(a) for a in OmegaConf.to_container(OmegaConf.load(_ENV_CONFIGS / f"{name}.yaml"))["agents"]]
+
+
+PENDULUM_FLEET: list[dict] = _paper_agents("pendulum")  # §5.1: pole masses 1.0 and 1.5 kg
+CARTPOLE_FLEET: list[dict] = _paper_agents("cartpole")  # Table 1: agent 0 the target, 1 the most similar
+
+# by task
 PAPER_FLEETS: dict[str, list[dict]] = {EnvName.pendulum.value: PENDULUM_FLEET, EnvName.cartpole.value: CARTPOLE_FLEET}
 
 

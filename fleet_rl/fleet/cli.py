@@ -1,6 +1,6 @@
 """Command line: ``fleet-rl +experiment=NAME [overrides]`` (or ``python scripts/run.py ...``).
 
-Hydra composes ``conf/config.yaml`` with the overrides (``-m`` sweeps, ``hydra/launcher=joblib``
+Hydra composes ``fleet_rl/conf/config.yaml`` with the overrides (``-m`` sweeps, ``hydra/launcher=joblib``
 for local parallel runs) and the results go to the Hydra run directory. A bad config (unknown
 experiment, misspelt key, wrong type, bad value) exits with status 2 and one line on stderr,
 before any compute; set ``HYDRA_FULL_ERROR=1`` for the full traceback instead.
@@ -28,8 +28,8 @@ _USER_FULL_ERROR = "FLEET_RL_FULL_ERROR"  # the user's HYDRA_FULL_ERROR, kept fo
 
 register_configs()
 
-# the repository's conf/ (the project is installed in editable mode)
-CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")
+# the package's configs (fleet_rl/conf)
+CONFIG_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="config")

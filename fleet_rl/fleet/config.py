@@ -1,6 +1,6 @@
 """Structured-config schemas of the experiments, registered in Hydra's ConfigStore.
 
-``conf/config.yaml`` starts its defaults list with ``fleet_rl_schema`` (:class:`Config`), so every
+``fleet_rl/conf/config.yaml`` starts its defaults list with ``fleet_rl_schema`` (:class:`Config`), so every
 group file and command-line override is merged into these dataclasses: a misspelt key or a value of
 the wrong type fails while Hydra composes the config, before any compute. :func:`validate` checks
 the values (ranges, agent indices, env parameters) the schema cannot express, also before compute.
@@ -22,17 +22,15 @@ An experiment (``docs/design.md``, "Experiments") is a configuration of one loop
   ``top_k``, ``guarded``).
 """
 
-import copy
 import inspect
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import II, OmegaConf
+from omegaconf import II
 
-from fleet_rl.envs.fleet import PAPER_FLEETS, EnvName
-from fleet_rl.errors import ConfigError
+from fleet_rl.envs.fleet import EnvName
 from fleet_rl.models.dependent_gp import Coupling, DependentGP
 from fleet_rl.pilco.loop import make_policy
 from fleet_rl.pilco.policy import PolicyForm, Squash
@@ -53,7 +51,6 @@ __all__ = [
     "Policies",
     "DataSharing",
     "EXPERIMENTS",
-    "paper_fleet",
     "register_configs",
 ]
 
@@ -201,17 +198,6 @@ class Config:
     threads: int = 0  # torch intra-op threads (0: torch's default)
 
 
-def paper_fleet(name: str) -> list[dict]:
-    """The paper's agents of task ``name`` (:data:`~fleet_rl.envs.fleet.PAPER_FLEETS`), for the
-    ``${paper_fleet:NAME}`` interpolation of ``conf/env/*.yaml``."""
-    if name not in PAPER_FLEETS:
-        raise ConfigError(f"paper_fleet: no fleet {name!r}, choose from {sorted(PAPER_FLEETS)}")
-    return copy.deepcopy(PAPER_FLEETS[name])
-
-
 def register_configs() -> None:
-    """Store the schema as ``fleet_rl_schema`` (first entry of ``conf/config.yaml``'s defaults) and
-    register the ``paper_fleet`` resolver."""
+    """Store the schema as ``fleet_rl_schema`` (first entry of ``fleet_rl/conf/config.yaml``'s defaults)."""
     ConfigStore.instance().store(name="fleet_rl_schema", node=Config)
-    if not OmegaConf.has_resolver("paper_fleet"):
-        OmegaConf.register_new_resolver("paper_fleet", paper_fleet)

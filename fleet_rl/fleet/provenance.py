@@ -2,8 +2,8 @@
 
 A run records the code version of every process that ran part of it (``status.json``'s
 ``code_versions``), so that a report built from many runs can say whether exactly one version of
-the code produced them. Only the code counts towards "dirty": the package, the configs, the
-scripts and ``pyproject.toml``. Result files written into the checkout (``results/``,
+the code produced them. Only the code counts towards "dirty": the package (its configs
+included), the scripts and ``pyproject.toml``. Result files written into the checkout (``results/``,
 ``outputs/``) do not.
 """
 
@@ -16,7 +16,7 @@ from pathlib import Path
 __all__ = ["CODE_PATHS", "code_version"]
 
 # the paths, relative to the repository root, whose changes make a checkout "dirty"
-CODE_PATHS = ("fleet_rl", "conf", "scripts", "pyproject.toml")
+CODE_PATHS = ("fleet_rl", "scripts", "pyproject.toml")
 
 _ROOT = Path(__file__).resolve().parents[2]
 

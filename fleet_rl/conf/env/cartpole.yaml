@@ -1,7 +1,12 @@
 # Cart-pole swing-up fleet of the paper's Table 1: agent 0 is the target, 1 is the most similar
 _target_: fleet_rl.fleet.agents.make_fleet_env
 name: cartpole
-agents: ${paper_fleet:cartpole}   # fleet_rl.envs.fleet.CARTPOLE_FLEET: the paper's Table 1
+agents:
+  - {pole_length: 0.50, pole_mass: 0.50, cart_mass: 0.50}
+  - {pole_length: 0.55, pole_mass: 0.50, cart_mass: 0.50}
+  - {pole_length: 0.70, pole_mass: 0.50, cart_mass: 0.30}
+  - {pole_length: 0.30, pole_mass: 0.30, cart_mass: 0.30}
+  - {pole_length: 0.50, pole_mass: 0.50, cart_mass: 0.80}
 common:
   friction: 0.1
   max_force: 10.0
