@@ -179,7 +179,7 @@ def _compose(*overrides):
 def test_fleet_members_spread_evenly_with_the_dissimilar_member_last():
     members = fleet_members(_compose())
     assert len(members) == 8 and [m["mass"] for m in members[:7]] == pytest.approx(np.linspace(0.5, 2.5, 7))
-    assert members[7] == {"mass": 1.0, "actuation": -1.0}
+    assert members[7] == {"actuation": -1.0}  # the environment's default pole (1.0 kg), torque reversed
     plain = fleet_members(_compose("fleet.size=4", "fleet.dissimilar=null", "fleet.spread=[1.0,2.5]"))
     assert [m["mass"] for m in plain] == [1.0, 1.5, 2.0, 2.5]
 

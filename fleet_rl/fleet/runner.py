@@ -359,7 +359,11 @@ def _run_locked(cfg: DictConfig, out_dir: Path, plan: ExperimentPlan) -> Path:
         raise
     csv_path = out_dir / EPISODES_CSV
     if cfg.fleet.size is not None:  # who the members are: agent index and environment parameters
-        members = [{"agent": i, **p} for i, p in enumerate(plan.base.params)]
+        spread = str(cfg.fleet.spread_param)
+        members = [
+            {"agent": i, spread: getattr(env.unwrapped, spread, None), **p}
+            for i, (p, env) in enumerate(zip(plan.base.params, plan.base.envs, strict=True))
+        ]
         write_csv(out_dir / MEMBERS_CSV, members, list({k: None for m in members for k in m}))
     _flatten(state)
     if state["finished"]:

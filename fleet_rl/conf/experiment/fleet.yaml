@@ -2,7 +2,7 @@
 # A whole fleet learning at once: fleet.size members, every one of them a learner with its own
 # policy, optimised through its own process; episode 0 is random, then each member runs its policy
 # once per episode. Members' pole masses run evenly from 0.5 to 2.5 kg; the last member is
-# deliberately dissimilar (1.0 kg, its torque reversed). How members share samples is the strategy
+# deliberately dissimilar (the default 1.0 kg pole, its torque reversed). How members share samples is the strategy
 # group: independent, pooled, dependent, top_k or guarded (strategy=NAME).
 defaults:
   - /strategy: dependent
@@ -17,4 +17,4 @@ fleet:
   size: 8
   spread_param: mass
   spread: [0.5, 2.5]
-  dissimilar: {mass: 1.0, actuation: -1.0}
+  dissimilar: {actuation: -1.0}   # the environment's default pole (pendulum: 1.0 kg), torque reversed
