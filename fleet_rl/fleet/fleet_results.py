@@ -14,7 +14,6 @@ import argparse
 import json
 import logging
 import shlex
-import signal
 import sys
 import time
 from pathlib import Path
@@ -22,7 +21,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from fleet_rl.fleet.fleet_report import STRATEGIES, fleet_report
-from fleet_rl.fleet.reproduce import run_commands
+from fleet_rl.fleet.reproduce import run_command, run_commands
 from fleet_rl.fleet.results import atomic_write_text
 
 __all__ = ["RECORD_JSON", "run_fleet", "main"]
@@ -83,10 +82,6 @@ def run_fleet(
     return fleet_report(out / "runs", out, bench_csv)
 
 
-def _interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt
-
-
 def main(argv: list[str] | None = None) -> None:
     """Entry point of ``scripts/fleet.py``."""
     parser = argparse.ArgumentParser(
@@ -105,16 +100,5 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     command = "python scripts/fleet.py " + shlex.join(argv if argv is not None else sys.argv[1:])
-    signal.signal(signal.SIGTERM, _interrupt)
-    try:
-        claims = run_fleet(
-            args.out, args.trials, args.jobs, args.strategy, args.overrides, args.bench_csv, command.strip()
-        )
-    except (ValueError, RuntimeError) as err:
-        print(f"fleet: error: {err}", file=sys.stderr)
-        sys.exit(2 if isinstance(err, ValueError) else 1)
-    except KeyboardInterrupt:
-        print("fleet: stopped; rerun the same command to continue", file=sys.stderr)
-        sys.exit(130)
-    print(claims.read_text())
-    print(claims)
+    what = (args.out, args.trials, args.jobs, args.strategy, args.overrides, args.bench_csv, command.strip())
+    run_command("fleet", lambda: run_fleet(*what))

@@ -26,6 +26,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from tqdm import tqdm
@@ -36,7 +37,7 @@ from fleet_rl.fleet.config import EXPERIMENTS
 from fleet_rl.fleet.plots import make_figures
 from fleet_rl.fleet.results import atomic_write_text
 
-__all__ = ["FIGURES", "QUICK", "RECORD_JSON", "CLAIMS_MD", "reproduce", "run_commands", "main"]
+__all__ = ["FIGURES", "QUICK", "RECORD_JSON", "CLAIMS_MD", "reproduce", "run_commands", "run_command", "main"]
 
 log = logging.getLogger(__name__)
 
@@ -200,6 +201,23 @@ def _interrupt(signum, frame) -> None:
     raise KeyboardInterrupt
 
 
+def run_command(prog: str, call: Callable[[], Path]) -> None:
+    """Run ``call`` (which returns a report's path) as the command ``prog``: a SIGTERM stops it (and
+    its runs, which resume later) like Ctrl-C; a bad argument exits 2 and a failed run 1, each with
+    one line on stderr; a stop exits 130; otherwise print the report and its path."""
+    signal.signal(signal.SIGTERM, _interrupt)  # a terminated command stops its runs too
+    try:
+        report = call()
+    except (ValueError, RuntimeError) as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        sys.exit(2 if isinstance(err, ValueError) else 1)
+    except KeyboardInterrupt:
+        print(f"{prog}: stopped; rerun the same command to continue", file=sys.stderr)
+        sys.exit(130)
+    print(report.read_text())
+    print(report)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point of ``scripts/reproduce.py``."""
     parser = argparse.ArgumentParser(
@@ -225,14 +243,4 @@ def main(argv: list[str] | None = None) -> None:
     overrides = [*(QUICK["all"] if args.quick else []), *args.overrides]
     per = {"correlation_sweep": QUICK["correlation_sweep"]} if args.quick else {}
     command = "python scripts/reproduce.py " + shlex.join(argv if argv is not None else sys.argv[1:])
-    signal.signal(signal.SIGTERM, _interrupt)  # a terminated command stops its runs too
-    try:
-        claims = reproduce(out, trials, args.jobs, overrides, per, args.figure, command.strip())
-    except (ValueError, RuntimeError) as err:
-        print(f"reproduce: error: {err}", file=sys.stderr)
-        sys.exit(2 if isinstance(err, ValueError) else 1)
-    except KeyboardInterrupt:
-        print("reproduce: stopped; rerun the same command to continue", file=sys.stderr)
-        sys.exit(130)
-    print(claims.read_text())
-    print(claims)
+    run_command("reproduce", lambda: reproduce(out, trials, args.jobs, overrides, per, args.figure, command.strip()))
