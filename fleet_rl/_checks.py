@@ -77,6 +77,27 @@ def finite_nonzero(value, name: str) -> float:
 REJECTED_LOSS = 1e6  # loss reported for an L-BFGS trial point where the objective is not defined
 
 
+def rollout_device(device: str, name: str = "device") -> str | None:
+    """``device`` checked for running rollouts: ``None`` for the CPU, else its canonical name.
+
+    Raises a one-line ``ValueError`` for a string torch cannot parse, a device type other than
+    ``cpu`` or ``cuda``, or a CUDA device that this torch build or machine does not have.
+    """
+    try:
+        dev = torch.device(str(device))
+    except RuntimeError as err:
+        raise ValueError(f"{name} must be 'cpu', 'cuda' or 'cuda:<index>', got {device!r}") from err
+    if dev.type == "cpu":
+        return None
+    if dev.type != "cuda":
+        raise ValueError(f"{name} must be 'cpu', 'cuda' or 'cuda:<index>', got {device!r}")
+    if not torch.cuda.is_available():
+        raise ValueError(f"{name}={device} but torch sees no CUDA device (torch.cuda.is_available() is False)")
+    if dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise ValueError(f"{name}={device} but torch sees {torch.cuda.device_count()} CUDA device(s)")
+    return str(dev)
+
+
 def finite_grads(params) -> bool:
     """Whether every gradient of ``params`` that exists is finite."""
     return all(p.grad is None or torch.isfinite(p.grad).all() for p in params)

@@ -93,6 +93,7 @@ def _chains(tmp: Path) -> dict[str, list[tuple[str, list[str]]]]:
             run("bad_trials_zero", "+experiment=naive", "trials=0"),
             run("bad_trials_negative", "+experiment=naive", "trials=-1"),
             run("bad_trials_fraction", "+experiment=naive", "trials=1.5"),
+            run("bad_device", "+experiment=naive", "device=tpu"),
         ],
     }
 
@@ -328,6 +329,7 @@ def test_finished_run_is_skipped(runs):
         ("bad_trials_zero", "trials must be an integer >= 1, got 0"),
         ("bad_trials_negative", "trials must be an integer >= 1, got -1"),
         ("bad_trials_fraction", "'1.5'"),
+        ("bad_device", "device must be 'cpu', 'cuda' or 'cuda:<index>', got 'tpu'"),
     ],
 )
 def test_bad_input_exits_with_one_line(runs, name, message):

@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+from conftest import random_terms
 
 from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms, stack_terms
 from fleet_rl.pilco.lockstep import Request, evaluate_returns, lockstep_map
@@ -14,18 +15,7 @@ SPEC = TaskSpec.pendulum()
 
 
 def _gp(seed: int, n: int = 40) -> PredictiveTerms:
-    """A GP's terms over random inputs ``[n, 4]`` with random targets (pendulum sizes: D = 4, E = 2)."""
-    g = torch.Generator().manual_seed(seed)
-    d, e = 4, 2
-    x = 2 * torch.randn(n, d, generator=g, dtype=torch.float64)
-    ls = 1 + torch.rand(e, d, generator=g, dtype=torch.float64)
-    sf2 = 0.5 + torch.rand(e, generator=g, dtype=torch.float64)
-    dist = (x[None, :, None] - x[None, None]) / ls[:, None, None]  # [E, n, n, D]
-    k = sf2[:, None, None] * torch.exp(-0.5 * (dist**2).sum(-1)) + 1e-2 * torch.eye(n, dtype=torch.float64)
-    k_inv = torch.cholesky_inverse(torch.linalg.cholesky(k))
-    y = torch.randn(e, n, 1, generator=g, dtype=torch.float64)
-    ones = torch.ones(e, dtype=torch.float64)
-    return PredictiveTerms(x, (k_inv @ y)[..., 0], ls, sf2, k_inv, ones, torch.full((e,), 1e-2, dtype=torch.float64))
+    return random_terms(seed, n)
 
 
 def _policy(seed: int, form: str = "pseudo", noisy: bool = False):

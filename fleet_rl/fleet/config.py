@@ -196,6 +196,7 @@ class Config:
     stop_after_episode: int | None = None  # stop (as if killed) once this episode is checkpointed
     progress: bool | None = None  # progress bars (default: only when stderr is a terminal)
     threads: int = 0  # torch intra-op threads (0: torch's default)
+    device: str = "cpu"  # where the policy search's rollouts run ("cuda", "cuda:1"); models are fitted on the CPU
 
 
 def register_configs() -> None:

@@ -20,6 +20,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
+from fleet_rl._checks import rollout_device
 from fleet_rl.errors import RunDirectoryError
 from fleet_rl.fleet.agents import FleetEnv
 from fleet_rl.fleet.checkpoint import (
@@ -60,6 +61,12 @@ def _optim_cfg(cfg: DictConfig) -> DictConfig:
     return OmegaConf.create(optim)
 
 
+def _device_entry(cfg: DictConfig) -> dict:
+    """``{"device": ...}`` for a rollout device other than the CPU (whose key is the plain one)."""
+    device = rollout_device(cfg.get("device", "cpu"))
+    return {} if device is None else {"device": device}
+
+
 def pretrain_key(cfg: DictConfig, fleet: FleetEnv, agent: int) -> str:
     """Hash of everything that determines fleet agent ``agent``'s pre-training samples."""
     settings = {
@@ -73,6 +80,7 @@ def pretrain_key(cfg: DictConfig, fleet: FleetEnv, agent: int) -> str:
         "policy": _container(cfg.policy),
         "optim": _container(_optim_cfg(cfg)),
         "threads": int(cfg.threads),
+        **_device_entry(cfg),
     }
     return stable_hash(settings)
 
@@ -98,6 +106,7 @@ def pretrain_agent(
         seeding=Seeding(int(cfg.seed), 1 + agent),
         labels={"experiment": "pretrain", "env": fleet.name, "seed": int(cfg.seed)},
         progress=cfg.progress,
+        device=rollout_device(cfg.get("device", "cpu")),
     )
     trial = Trial(setup)
     rows = []

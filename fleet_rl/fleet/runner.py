@@ -28,6 +28,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
+from fleet_rl._checks import rollout_device
 from fleet_rl._malloc import keep_freed_memory
 from fleet_rl.errors import ConfigError, RunDirectoryError
 from fleet_rl.fleet.agents import FleetEnv
@@ -153,6 +154,10 @@ def build_plan(cfg: DictConfig) -> ExperimentPlan:
         raise ConfigError(f"policy.trig_lengthscale must be > 0, got {cfg.policy.trig_lengthscale}")
     if cfg.optim.compile:
         check_compiler()
+    try:
+        rollout_device(cfg.device)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
 
     agents = fleet_members(cfg) if cfg.fleet.size is not None else _configured_agents(cfg)
     n = len(agents)
@@ -253,6 +258,7 @@ def trial_setup(plan: ExperimentPlan, t: int, fixed: dict, seed: int | None = No
         progress=cfg.progress,
         top_k=int(cfg.fleet.top_k),
         select_episodes=int(cfg.fleet.select_episodes),
+        device=rollout_device(cfg.device),
     )
 
 

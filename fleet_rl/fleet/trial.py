@@ -86,6 +86,7 @@ class TrialSetup:
         progress: policy-search progress bars (``None``: only on a terminal).
         top_k: ``data=top_k``: partners per learner (at most all the other agents).
         select_episodes: ``data=top_k``: the selection fit sees each agent's newest this many episodes.
+        device: where the policy search's rollouts run (``None``: the CPU, with the models).
     """
 
     fleet: FleetEnv
@@ -102,6 +103,7 @@ class TrialSetup:
     progress: bool | None = None
     top_k: int = 2
     select_episodes: int = 1
+    device: str | None = None
 
 
 @dataclass
@@ -261,6 +263,7 @@ class Trial:
             progress=s.progress,
             unit_steps=bool(s.optim.unit_steps),
             compile=bool(s.optim.compile),
+            device=s.device,
         )
         plan.policy_seconds = time.perf_counter() - t0
         return plan

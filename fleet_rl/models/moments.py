@@ -73,6 +73,10 @@ class PredictiveTerms:
     prior_scale: torch.Tensor | None = None
     noise_var: torch.Tensor | None = None
 
+    def to(self, device: torch.device | str) -> PredictiveTerms:
+        """The same terms on ``device`` (differentiable: gradients reach the original tensors)."""
+        return PredictiveTerms(**{f: None if v is None else v.to(device) for f, v in self.__dict__.items()})
+
 
 def pair_indices(e: int, device=None) -> tuple[torch.Tensor, torch.Tensor]:
     """The ``E(E+1)/2`` output pairs ``(a, b)``, the ``E`` diagonal pairs first."""
@@ -415,13 +419,14 @@ def prepare(terms: PredictiveTerms) -> _Prepared:
         return terms
     terms = _batched(terms)
     e = terms.lengthscales.shape[1]
-    pa, pb = pair_indices(e)
+    pa, pb = pair_indices(e, terms.lengthscales.device)
     inv_ls = 1.0 / terms.lengthscales
     il2 = inv_ls**2
     weights = torch.cat([inv_ls, torch.sqrt(il2[:, pa] + il2[:, pb])], 1)
-    scatter = torch.zeros(len(pa), e * e, dtype=inv_ls.dtype)
-    scatter[torch.arange(len(pa)), pa * e + pb] = 1.0
-    scatter[torch.arange(len(pa)), pb * e + pa] = 1.0
+    scatter = torch.zeros(len(pa), e * e, dtype=inv_ls.dtype, device=inv_ls.device)
+    rows = torch.arange(len(pa), device=inv_ls.device)
+    scatter[rows, pa * e + pb] = 1.0
+    scatter[rows, pb * e + pa] = 1.0
     prior = None
     if terms.k_inv is not None:
         prior = terms.signal_var * (terms.prior_scale if terms.prior_scale is not None else 1.0)
@@ -488,7 +493,7 @@ def moment_match_ex(terms, mean: torch.Tensor, cov: torch.Tensor, observation_no
     if prep.batch not in (1, b):
         raise ValueError(f"terms of {prep.batch} GPs for {b} input distributions")
     nu = x - mean.unsqueeze(1)  # [B, n, D]
-    eye = torch.eye(d, dtype=mean.dtype)
+    eye = torch.eye(d, dtype=mean.dtype, device=mean.device)
 
     # one batched Cholesky for all E + P matrices diag(w) S diag(w) + I
     w = prep.weights  # [B', E + P, D]

@@ -46,7 +46,12 @@ _local = threading.local()
 
 @dataclass
 class Request:
-    """One problem's rollout: the expected return of ``policy`` through ``gp`` (and its gradient)."""
+    """One problem's rollout: the expected return of ``policy`` through ``gp`` (and its gradient).
+
+    ``device``: where the (batched) rollout runs, e.g. ``"cuda"``; ``None`` runs it where the policy
+    and terms are. The value and gradients come back to the policy's device either way, so the
+    problem's optimiser never leaves the CPU.
+    """
 
     policy: torch.nn.Module
     gp: PredictiveTerms
@@ -54,6 +59,7 @@ class Request:
     horizon: int
     grad: bool = True
     compile: bool = False
+    device: torch.device | str | None = None
 
     def key(self) -> tuple:
         """Requests with equal keys are evaluated in one batch."""
@@ -71,7 +77,8 @@ class Request:
             tuple(s.start_cov.flatten().tolist()),
         )
         gp_key = tuple(None if getattr(g, f) is None else tuple(getattr(g, f).shape) for f in g.__dataclass_fields__)
-        return (spec_key, self.horizon, self.grad, self.compile, self.policy.signature(), gp_key)
+        device = None if self.device is None else str(torch.device(self.device))
+        return (spec_key, self.horizon, self.grad, self.compile, device, self.policy.signature(), gp_key)
 
 
 @dataclass
@@ -107,9 +114,12 @@ def _evaluate(requests: Sequence[Request]) -> list:
     try:
         with torch.set_grad_enabled(r0.grad):
             gps = stack_terms([r.gp for r in requests])  # stacked alone too: one memory layout for every batch
-            policies = PolicyBatch([r.policy for r in requests])
-            rewards, _, _ = rollout(policies, gps, r0.spec, r0.horizon, compile=r0.compile)
-            values = rewards.sum(-1)  # [B]
+            policies = PolicyBatch([r.policy for r in requests], device=r0.device)
+            spec = r0.spec
+            if r0.device is not None:
+                gps, spec = gps.to(r0.device), spec.to(r0.device)
+            rewards, _, _ = rollout(policies, gps, spec, r0.horizon, compile=r0.compile)
+            values = rewards.sum(-1).to(r0.policy.u_max.device)  # [B]
             if r0.grad:
                 flat = [p for ps in params for p in ps]
                 grads = torch.autograd.grad(-values.sum(), flat, allow_unused=True)

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from fleet_rl._checks import rollout_device
 from fleet_rl.pilco.policy import RBFPolicy
 from fleet_rl.pilco.rollout import TaskSpec, augment_state
 
@@ -140,6 +141,7 @@ def pilco(
     trig_lengthscale: float = 1.0,
     noisy_input: bool = False,
     compile: bool = False,
+    device: str | None = None,
     resume: dict | None = None,
     on_episode: Callable[[dict], None] | None = None,
 ) -> list[EpisodeResult]:
@@ -158,6 +160,7 @@ def pilco(
         unit_steps, method, compile: :func:`~fleet_rl.pilco.search.optimise_policy`'s line-search
             start, optimiser (``"lbfgs"``, ``"minimize"``: pilco-matlab's BFGS, or ``"adam"``) and
             compiled rollout steps.
+        device: where the policy search's rollouts run (e.g. ``"cuda"``; default the CPU).
         on_episode: called after every finished episode (the random one included) with a snapshot
             of everything the loop needs to go on (``trial``: the trial's state; ``results``).
         resume: such a snapshot: the loop continues after its episode, and the rows equal an
@@ -202,6 +205,7 @@ def pilco(
         horizon=horizon,
         seeding=Seeding(seed, 0),
         progress=progress,
+        device=rollout_device(device or "cpu"),
     )
     trial = Trial(setup)
     results: list[EpisodeResult] = []

@@ -195,12 +195,12 @@ def _amplitude_and_weights(form: str, p: dict[str, torch.Tensor]) -> tuple[torch
     """``(σ_f^2 [B], β [B, N, U])`` of ``B`` policies' stacked parameters ``p`` (``centres [B, N, D_p]``, ...)."""
     centres, weights = p["centres"], p["weights"]
     if form == "weights":
-        return torch.ones(centres.shape[0], dtype=centres.dtype), weights
+        return torch.ones(centres.shape[0], dtype=centres.dtype, device=centres.device), weights
     sf2 = torch.exp(2 * p["log_signal_std"])  # [B]
     ls = torch.exp(p["log_lengthscales"])  # [B, D_p]
     diff = (centres.unsqueeze(-2) - centres.unsqueeze(-3)) / ls[:, None, None, :]  # [B, N, N, D_p]
     k = sf2[:, None, None] * torch.exp(-0.5 * (diff**2).sum(-1))
-    eye = torch.eye(k.shape[-1], dtype=k.dtype)
+    eye = torch.eye(k.shape[-1], dtype=k.dtype, device=k.device)
     k = k + torch.exp(2 * p["log_noise_std"])[:, None, None] * eye
     chol, info = torch.linalg.cholesky_ex(k)
     if bool((info != 0).any()):
@@ -230,9 +230,11 @@ class PolicyBatch:
 
     Args:
         policies: the ``B`` policies (at least one).
+        device: where the stacked terms are moment matched (default: where the policies' parameters
+            are). The policies stay where they are; gradients flow back to them through the copy.
     """
 
-    def __init__(self, policies: list[RBFPolicy]):
+    def __init__(self, policies: list[RBFPolicy], device: torch.device | str | None = None):
         if not policies:
             raise ValueError("PolicyBatch needs at least one policy")
         sigs = {p.signature() for p in policies}
@@ -240,17 +242,20 @@ class PolicyBatch:
             raise ValueError(f"policies of one batch must share form, squashing and sizes, got {sorted(sigs)}")
         self.policies = list(policies)
         first = policies[0]
-        self.form, self.squash, self.noisy_input, self.u_max = first.form, first.squash, first.noisy_input, first.u_max
+        self.device = first.u_max.device if device is None else torch.device(device)
+        self.moved = self.device != first.u_max.device
+        self.form, self.squash, self.noisy_input = first.form, first.squash, first.noisy_input
+        self.u_max = first.u_max.to(self.device)
 
     def __len__(self) -> int:
         return len(self.policies)
 
     def prepared(self):
         """The stacked terms of all policies, prepared (``B' = B``)."""
-        if len(self.policies) == 1:  # the same terms, through the policy's own method
+        if len(self.policies) == 1 and not self.moved:  # the same terms, through the policy's own method
             return self.policies[0].prepared()
         names = _PARAMS[self.form]
-        stacked = {n: torch.stack([getattr(p, n) for p in self.policies]) for n in names}
+        stacked = {n: torch.stack([getattr(p, n) for p in self.policies]).to(self.device) for n in names}
         return prepare(_policy_terms(self.form, stacked))
 
     def moments_ex(self, mean: torch.Tensor, cov: torch.Tensor, prepared=None):

@@ -64,17 +64,20 @@ def upright_state(state_dim: int):
 def saturating_reward(p, target, width: float = DEFAULT_WIDTH):
     """``exp(-||p - p*||^2 / width^2)`` for positions ``[..., P]`` and target ``[P]``."""
     lib = torch if isinstance(p, torch.Tensor) else np
-    target = torch.as_tensor(target, dtype=p.dtype) if lib is torch else np.asarray(target, dtype=np.float64)
+    if lib is torch:
+        target = torch.as_tensor(target, dtype=p.dtype, device=p.device)
+    else:
+        target = np.asarray(target, dtype=np.float64)
     d = p - target
     return lib.exp(-(d * d).sum(-1) / width**2)
 
 
 def expected_saturating_reward(mean: torch.Tensor, cov: torch.Tensor, target, width: float = DEFAULT_WIDTH):
     """Exact ``E[R(p)]`` for ``p ~ N(mean [*B, P], cov [*B, P, P])``; returns ``[*B]``."""
-    target = torch.as_tensor(target, dtype=mean.dtype)
+    target = torch.as_tensor(target, dtype=mean.dtype, device=mean.device)
     p = mean.shape[-1]
     w = 2.0 / width**2
-    eye = torch.eye(p, dtype=mean.dtype)
+    eye = torch.eye(p, dtype=mean.dtype, device=mean.device)
     a = eye + w * cov  # I + Sigma W
     d = (mean - target).unsqueeze(-1)
     sol = torch.linalg.solve(a, d)  # (I + Sigma W)^{-1} (mu - p*)

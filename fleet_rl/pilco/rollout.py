@@ -21,7 +21,7 @@ augmented state.
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import torch
 import torch.utils.checkpoint
@@ -93,6 +93,11 @@ class TaskSpec:
             self.start_cov = 0.01 * torch.eye(s, dtype=torch.float64)
         self.tip = torch.as_tensor(self.tip, dtype=torch.float64)
         self.target = torch.as_tensor(self.target, dtype=torch.float64)
+
+    def to(self, device: torch.device | str) -> TaskSpec:
+        """The same task with its tensors on ``device``."""
+        moved = {f: getattr(self, f).to(device) for f in ("tip", "target", "start_mean", "start_cov")}
+        return replace(self, **moved)
 
     @property
     def aug_dim(self) -> int:

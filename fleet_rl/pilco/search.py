@@ -55,6 +55,7 @@ def optimise_policy(
     lbfgs_lr: float = 0.1,
     unit_steps: bool = False,
     compile: bool = False,
+    device: torch.device | str | None = None,
 ) -> float:
     """Maximise the expected return of ``policy`` in place through the GP ``gp``.
 
@@ -92,6 +93,10 @@ def optimise_policy(
     :func:`~fleet_rl.pilco.rollout.rollout`), which the search amplifies: from a plateau of the
     saturating reward the two can end in different optima.
 
+    ``device`` (e.g. ``"cuda"``) runs the rollouts there, batched as on the CPU
+    (:class:`~fleet_rl.pilco.lockstep.Request`); the policy, its optimiser and the returned value
+    stay on the CPU. Default: the device of the policy and terms.
+
     ``method="minimize"`` is pilco-matlab's ``minimize.m`` (:mod:`fleet_rl.pilco.minimize`): BFGS
     with at most ``iterations`` line searches of at most 30 rollouts each, its first trial step at
     most unit length in parameter space; ``lr``, ``lbfgs_lr`` and ``unit_steps`` do not apply.
@@ -116,7 +121,7 @@ def optimise_policy(
     def closure():
         try:
             # inside fleet_rl.pilco.lockstep.lockstep_map, batched with the other problems' rollouts
-            value, grads = evaluate_returns(Request(policy, gp, spec, horizon, compile=compile))
+            value, grads = evaluate_returns(Request(policy, gp, spec, horizon, compile=compile, device=device))
             for p, g in zip(params, grads, strict=True):
                 p.grad = g
         except MomentMatchingError:  # a RolloutError, or the policy's own (pseudo-input) Cholesky
@@ -137,7 +142,7 @@ def optimise_policy(
 
     try:
         if iterations == 0:
-            best["value"] = evaluate_returns(Request(policy, gp, spec, horizon, grad=False))[0].item()
+            best["value"] = evaluate_returns(Request(policy, gp, spec, horizon, grad=False, device=device))[0].item()
         elif method == "lbfgs":
             # like pilco-matlab's minimize: when a line search fails, restart from the best point
             # with a fresh (steepest-descent) history. A round that did not improve on its start

@@ -61,7 +61,7 @@ def trig_moments(mean: torch.Tensor, cov: torch.Tensor, index: int):
     zs = vi[..., None, None].expand(*vi.shape, 2, 2)
     m, s, vz = sin_moments(zm, zs)
     # z = (x_i, x_i + pi/2) = J x with J = (e_i, e_i)^T, so v = J^T v_z
-    e_i = torch.zeros(d, 1, dtype=mean.dtype)
+    e_i = torch.zeros(d, 1, dtype=mean.dtype, device=mean.device)
     e_i[index] = 1.0
     v = e_i * torch.diagonal(vz, dim1=-2, dim2=-1).unsqueeze(-2)  # [B, D, 2]
     return m, s, v
@@ -76,14 +76,15 @@ def squash_moments(mean: torch.Tensor, cov: torch.Tensor, u_max: torch.Tensor | 
     Returns:
         ``(mean [B, U], cov [B, U, U], v [B, U, U])`` with ``Cov[ũ, u] = cov @ v``.
     """
-    u_max = torch.as_tensor(u_max, dtype=mean.dtype).expand(mean.shape[-1])
+    u_max = torch.as_tensor(u_max, dtype=mean.dtype, device=mean.device).expand(mean.shape[-1])
     if kind == "sin":
         m, s, v = sin_moments(mean, cov)
         return u_max * m, u_max[:, None] * s * u_max[None, :], v * u_max[None, :]
     if kind != "gsat":
         raise ValueError(f"squashing must be 'sin' or 'gsat', got {kind!r}")
     u = mean.shape[-1]
-    lin = torch.cat([torch.eye(u, dtype=mean.dtype), 3 * torch.eye(u, dtype=mean.dtype)], 0)  # [2U, U]
+    eye = torch.eye(u, dtype=mean.dtype, device=mean.device)
+    lin = torch.cat([eye, 3 * eye], 0)  # [2U, U]
     comb = torch.cat([9 / 8 * torch.diag(u_max), 1 / 8 * torch.diag(u_max)], 1)  # [U, 2U]
     zm = mean @ lin.T
     zs = lin @ cov @ lin.T
