@@ -4,6 +4,7 @@ python scripts/bench.py fit        # dependent-GP fit: 5 agents, 4 outputs, 1,50
 python scripts/bench.py moments    # moment matching and rollouts, n in {100, 400, 1600}, vs TorchRL
 python scripts/bench.py public     # DependentGP.predict_moments, one public call, vs TorchRL
 python scripts/bench.py batch      # pendulum rollouts: one start distribution against a batch of 10
+python scripts/bench.py device     # lockstep policy-search rollouts on the CPU against device=cuda
 python scripts/bench.py trial      # target-only PILCO, 10 seeds: one lockstep process against 10 runs
 python scripts/bench.py fleet      # +experiment=fleet, N = 1 ... 32 members: wall time per episode, peak memory
 
@@ -267,6 +268,54 @@ def bench_moments(args) -> None:
             f"  n={n:5d}: ours {t_ours * 1e3:8.2f} ms, TorchRL {t_peer * 1e3:9.2f} ms, ratio {t_peer / t_ours:6.1f}x; "
             f"max |mean diff| {dmu:.1e}, max |cov diff| {dcov:.1e}"
         )
+
+
+def bench_device(args) -> None:
+    """Lockstep rollouts (value and gradient) of ``B`` pendulum problems on the CPU and on ``--device``.
+
+    Each problem has its own GP of ``n`` points and its own policy, as the lockstep trials batch
+    them; every request goes through :func:`~fleet_rl.pilco.lockstep.evaluate_returns` inside one
+    :func:`~fleet_rl.pilco.lockstep.lockstep_map`, so one batched rollout serves all ``B``. The
+    time per round includes moving the terms to the device and the values and gradients back.
+    Also prints the largest relative difference of a value between the two devices.
+    """
+    from fleet_rl._checks import rollout_device
+    from fleet_rl._malloc import keep_freed_memory
+    from fleet_rl.pilco.lockstep import Request, evaluate_returns, lockstep_map
+    from fleet_rl.pilco.policy import RBFPolicy
+    from fleet_rl.pilco.rollout import TaskSpec
+
+    try:
+        device = rollout_device(args.device, "--device")
+    except ValueError as err:
+        raise SystemExit(f"bench.py device: {err}") from None
+    if device is None:
+        raise SystemExit("bench.py device: --device must name a device other than the CPU")
+    keep_freed_memory()
+    torch.set_num_threads(args.threads)
+    spec = TaskSpec.pendulum()
+    e, d = spec.state_dim, len(spec.gp_inputs) + 1
+    name = torch.cuda.get_device_name(torch.device(device))
+    print(f"device: lockstep pendulum rollouts, {args.horizon} steps, float64, CPU {args.threads} threads vs {name}")
+    for n in args.n:
+        for b in args.batch:
+            g = torch.Generator().manual_seed(0)
+            gps = [_synthetic_gp(2, n, d, e).predictive_terms(0, sparse=False) for _ in range(b)]
+            pols = [RBFPolicy(len(spec.policy_inputs), 1, spec.u_max, 10, generator=g, form="pseudo") for _ in range(b)]
+
+            def round_on(dev, gps=gps, pols=pols, b=b):
+                requests = [Request(pols[i], gps[i], spec, args.horizon, device=dev) for i in range(b)]
+                return lockstep_map(evaluate_returns, requests)
+
+            cpu = _timed(lambda: round_on(None), args.repeats) / b
+            gpu = _timed(lambda: round_on(device), args.repeats) / b
+            diff = max(
+                abs((vg - vc) / vc).item() for (vc, _), (vg, _) in zip(round_on(None), round_on(device), strict=True)
+            )
+            print(
+                f"  n={n:4d} B={b:4d}: CPU {cpu * 1e3:8.2f} ms, {args.device} {gpu * 1e3:8.2f} ms per problem "
+                f"({cpu / gpu:.1f}x); largest relative value difference {diff:.1e}"
+            )
 
 
 def bench_batch(args) -> None:
@@ -541,6 +590,14 @@ def main(argv=None) -> None:
         help="bounds on Q's block size (moments.Q_CHUNK_ELEMENTS) to time the problems with, interleaved",
     )
     p.set_defaults(func=bench_batch)
+    p = sub.add_parser("device", help="lockstep rollouts on the CPU against a GPU (device=cuda)")
+    p.add_argument("--device", default="cuda")
+    p.add_argument("--n", type=int, nargs="+", default=[80, 320, 640])
+    p.add_argument("--batch", type=int, nargs="+", default=[1, 10, 80])
+    p.add_argument("--horizon", type=int, default=40)
+    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--threads", type=int, default=1)
+    p.set_defaults(func=bench_device)
     p = sub.add_parser("trial", help="target-only PILCO trials: lockstep (trials=K) against one run per seed")
     p.add_argument("--env", choices=sorted(_TRIAL_PRESETS), default="pendulum")
     p.add_argument("--seeds", type=int, default=10, help="K: seeds seed ... seed + K - 1")
