@@ -189,6 +189,23 @@ def test_marginal_likelihood_matches_gpytorch_and_gradcheck():
     assert torch.autograd.gradcheck(f, (ls, sf2, sn2, b))
 
 
+def test_se_ard_times_c_is_the_gpytorch_model_kernel():
+    from fleet_rl.models.exact_mll import se_ard
+
+    x, y, t = icm_data(0.5, n=20, outputs=2)
+    corr = torch.tensor([[1.0, 0.3], [0.3, 1.0]])
+    m = DependentGP(2).set_data(x, y, t).set_hyperparameters(correlation=corr)
+    ls, sf2 = m.lengthscales.detach(), m.signal_variances.detach()
+    ours = se_ard(x, None, ls, sf2) * corr[t][:, t]
+    torch.testing.assert_close(ours, m._kernel_matrix().detach(), rtol=1e-12, atol=1e-14)
+    # against other points, and the in-place (no-grad) build gives the gradient path's bits
+    z = x[:7]
+    assert torch.equal(se_ard(z, x, ls, sf2), se_ard(z, x, ls.clone().requires_grad_(), sf2).detach())
+    assert torch.equal(se_ard(z, None, ls, sf2), se_ard(z, z, ls, sf2))
+    args = (z[:4].clone().requires_grad_(), x[:5].clone().requires_grad_(), ls.clone().requires_grad_(), sf2.clone())
+    assert torch.autograd.gradcheck(se_ard, args)
+
+
 @pytest.mark.parametrize(
     "kwargs, msg",
     [

@@ -66,27 +66,34 @@ def robust_cholesky(k: torch.Tensor, max_tries: int = 6) -> torch.Tensor:
     return chol
 
 
-def se_ard(x1: torch.Tensor, x2: torch.Tensor, lengthscales: torch.Tensor, signal_var: torch.Tensor) -> torch.Tensor:
-    """SE-ARD kernel ``[E, n, m]`` for inputs ``[n, D]``, ``[m, D]``, lengthscales ``[E, D]``, ``[E]``."""
-    a = x1.unsqueeze(0) / lengthscales.unsqueeze(-2)
-    b = x2.unsqueeze(0) / lengthscales.unsqueeze(-2)
-    r2 = (a * a).sum(-1).unsqueeze(-1) + (b * b).sum(-1).unsqueeze(-2) - 2 * a @ b.mT
-    return signal_var[:, None, None] * torch.exp(-0.5 * r2.clamp(min=0.0))
+def se_ard(
+    x1: torch.Tensor, x2: torch.Tensor | None, lengthscales: torch.Tensor, signal_var: torch.Tensor
+) -> torch.Tensor:
+    """SE-ARD kernel ``[E, n, m]`` for inputs ``x1 [n, D]``, ``x2 [m, D]`` (``None``: ``x1`` itself),
+    lengthscales ``[E, D]`` and signal variances ``[E]``.
 
+    .. math::
+        k_e(x, x') = \\sigma_e^2 \\exp\\big(-\\tfrac12 (\\|a\\|^2 - 2 a^\\top b + \\|b\\|^2)\\big),
+        \\qquad a = x / \\ell_e,\\ b = x' / \\ell_e
 
-def _se_ard_inplace(x: torch.Tensor, lengthscales: torch.Tensor, signal_var: torch.Tensor) -> torch.Tensor:
-    """:func:`se_ard` of ``x`` with itself, built in place (no autograd; fewer temporaries)."""
-    a = x.unsqueeze(0) / lengthscales.unsqueeze(-2)  # [E, n, D]
-    sq = (a * a).sum(-1)
-    k = torch.baddbmm(sq.unsqueeze(-1), a, a.mT, alpha=-2.0)
-    k.add_(sq.unsqueeze(-2)).clamp_(min=0.0).mul_(-0.5).exp_()
-    return k.mul_(signal_var[:, None, None])
+    Where no gradient is recorded the matrix is built in place, with the same operations in the
+    same order (so the same bits) and fewer ``[E, n, m]`` temporaries.
+    """
+    a = x1.unsqueeze(0) / lengthscales.unsqueeze(-2)  # [E, n, D]
+    b = a if x2 is None else x2.unsqueeze(0) / lengthscales.unsqueeze(-2)  # [E, m, D]
+    sq_a = (a * a).sum(-1)
+    sq_b = sq_a if x2 is None else (b * b).sum(-1)
+    r2 = torch.baddbmm(sq_a.unsqueeze(-1), a, b.mT, alpha=-2.0)
+    sf2 = signal_var[:, None, None]
+    if r2.requires_grad or sf2.requires_grad:
+        return torch.exp((r2 + sq_b.unsqueeze(-2)).clamp(min=0.0) * -0.5) * sf2
+    return r2.add_(sq_b.unsqueeze(-2)).clamp_(min=0.0).mul_(-0.5).exp_().mul_(sf2)
 
 
 class _ExactMLL(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x, agents, y, lengthscales, signal_var, noise_var, corr, max_tries):
-        kse = _se_ard_inplace(x, lengthscales, signal_var)  # [E, n, n]
+        kse = se_ard(x, None, lengthscales, signal_var)  # [E, n, n], in place (forward runs without grad)
         a = corr.shape[-1]
         pair = (agents.unsqueeze(-1) * a + agents.unsqueeze(-2)).flatten()  # [n * n] flat index into C
         ct = corr.flatten(-2).index_select(-1, pair).view(corr.shape[0], x.shape[0], x.shape[0])

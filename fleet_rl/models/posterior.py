@@ -79,7 +79,7 @@ def fitc_posterior(model, inducing: torch.Tensor, inducing_jitter: float) -> tup
         ls, sf2, sn2 = model.lengthscales.detach(), model.signal_variances.detach(), model.noise_variances.detach()
         z, tz = x[inducing], t[inducing]
         e_idx = torch.arange(e)[:, None, None]
-        kmm = se_ard(z, z, ls, sf2) * corr[e_idx, tz[None, :, None], tz[None, None, :]]
+        kmm = se_ard(z, None, ls, sf2) * corr[e_idx, tz[None, :, None], tz[None, None, :]]
         kmm = kmm + torch.diag_embed((inducing_jitter * sf2)[:, None].expand(-1, len(inducing)))
         kmn = se_ard(z, x, ls, sf2) * corr[e_idx, tz[None, :, None], t[None, None, :]]
         lm = model._cholesky(kmm)
