@@ -157,3 +157,29 @@ def test_a_split_experiment_runs_consecutive_blocks_of_the_seeds():
     ]
     assert _runs("correlation_sweep", 1) == [("correlation_sweep", 0, 1)]
     assert _runs("naive", 10) == [("naive", 0, 10)]
+
+
+def test_the_wall_time_record_is_saved_while_the_runs_go_on(tmp_path):
+    from fleet_rl.fleet.reproduce import run_commands, timed_record
+
+    path = tmp_path / "record.json"
+    record = {"figures": {"Figure 1": {"wall_seconds": 5.0}}}
+    entry = record["figures"]["Figure 1"]
+    seen = []
+
+    def tick_and_look():
+        tick()
+        if path.exists():
+            seen.append(json.loads(path.read_text())["figures"]["Figure 1"]["wall_seconds"])
+
+    sleeper = {"a": [sys.executable, "-c", "import time; time.sleep(1.5)"]}
+    with timed_record(entry, record, path, every=0.0) as tick:
+        run_commands(["a"], sleeper, tmp_path / "logs", 1, _NoBar(), on_tick=tick_and_look)
+    # saved while the command ran (a kill then would keep it), growing from the earlier total
+    assert seen and all(5.0 < s for s in seen) and seen == sorted(seen)
+    assert json.loads(path.read_text())["figures"]["Figure 1"]["wall_seconds"] >= 5.0 + 1.5
+
+
+class _NoBar:
+    def update(self, n: int) -> None:
+        pass

@@ -15,14 +15,12 @@ import json
 import logging
 import shlex
 import sys
-import time
 from pathlib import Path
 
 from tqdm import tqdm
 
 from fleet_rl.fleet.fleet_report import STRATEGIES, fleet_report
-from fleet_rl.fleet.reproduce import run_command, run_commands
-from fleet_rl.fleet.results import atomic_write_text
+from fleet_rl.fleet.reproduce import run_command, run_commands, timed_record
 
 __all__ = ["RECORD_JSON", "run_fleet", "main"]
 
@@ -72,13 +70,9 @@ def run_fleet(
         ]
         for s in strategies
     }
-    t0 = time.perf_counter()
-    try:
-        with tqdm(total=len(strategies), desc="fleet", unit="run") as bar:
-            run_commands(strategies, commands, out / "logs", jobs, bar)
-    finally:
-        record["wall_seconds"] += time.perf_counter() - t0
-        atomic_write_text(record_path, json.dumps(record, indent=1) + "\n")
+    bar = tqdm(total=len(strategies), desc="fleet", unit="run")
+    with timed_record(record, record, record_path) as tick, bar:
+        run_commands(strategies, commands, out / "logs", jobs, bar, on_tick=tick)
     return fleet_report(out / "runs", out, bench_csv)
 
 

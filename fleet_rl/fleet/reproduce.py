@@ -19,6 +19,7 @@ written to ``outputs/reproduce_quick``. Its numbers say nothing about the paper'
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import shlex
@@ -26,7 +27,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from tqdm import tqdm
@@ -37,7 +38,17 @@ from fleet_rl.fleet.config import EXPERIMENTS
 from fleet_rl.fleet.plots import make_figures
 from fleet_rl.fleet.results import atomic_write_text
 
-__all__ = ["FIGURES", "QUICK", "RECORD_JSON", "CLAIMS_MD", "reproduce", "run_commands", "run_command", "main"]
+__all__ = [
+    "FIGURES",
+    "QUICK",
+    "RECORD_JSON",
+    "CLAIMS_MD",
+    "reproduce",
+    "run_commands",
+    "run_command",
+    "timed_record",
+    "main",
+]
 
 log = logging.getLogger(__name__)
 
@@ -97,9 +108,41 @@ def _log_name(key: str) -> str:
     return key.replace("/", "_") + ".txt"
 
 
-def run_commands(names: list[str], commands: dict[str, list[str]], logs: Path, jobs: int, bar: tqdm) -> None:
+@contextlib.contextmanager
+def timed_record(entry: dict, record: dict, path: Path, every: float = 60.0) -> Iterator[Callable[[], None]]:
+    """Add the wall time of the ``with`` block to ``entry["wall_seconds"]`` and save ``record`` (JSON)
+    to ``path``: at the block's end, and whenever the ``tick`` it yields is called at least
+    ``every`` seconds after the last save. So a process killed without warning (the end of a
+    session) loses at most ``every`` seconds of its record, not the whole block's."""
+    start, t0 = float(entry.get("wall_seconds", 0.0)), time.perf_counter()
+    last = [t0]
+
+    def save() -> None:
+        last[0] = time.perf_counter()
+        entry["wall_seconds"] = start + last[0] - t0
+        atomic_write_text(path, json.dumps(record, indent=1) + "\n")
+
+    def tick() -> None:
+        if time.perf_counter() - last[0] >= every:
+            save()
+
+    try:
+        yield tick
+    finally:
+        save()
+
+
+def run_commands(
+    names: list[str],
+    commands: dict[str, list[str]],
+    logs: Path,
+    jobs: int,
+    bar: tqdm,
+    on_tick: Callable[[], None] | None = None,
+) -> None:
     """Run ``commands[name]`` for each of ``names``, at most ``jobs`` at a time, each logging to
-    ``logs/<name>.txt``; raise on the first that fails (the others are stopped, to resume later)."""
+    ``logs/<name>.txt``; raise on the first that fails (the others are stopped, to resume later).
+    ``on_tick`` is called about twice a second while they run (e.g. :func:`timed_record`'s tick)."""
     logs.mkdir(parents=True, exist_ok=True)
     pending, running = list(names), {}
     try:
@@ -109,6 +152,8 @@ def run_commands(names: list[str], commands: dict[str, list[str]], logs: Path, j
                 fh = open(logs / _log_name(name), "a")  # noqa: SIM115 (closed when the process ends)
                 running[name] = (subprocess.Popen(commands[name], stdout=fh, stderr=subprocess.STDOUT), fh)
             time.sleep(0.5)
+            if on_tick is not None:
+                on_tick()
             for name, (proc, fh) in list(running.items()):
                 if proc.poll() is None:
                     continue
@@ -184,12 +229,8 @@ def reproduce(
         for fig in figures:
             entry = record["figures"].setdefault(fig, {"experiments": FIGURES[fig], "wall_seconds": 0.0})
             log.info("%s: %s", fig, ", ".join(FIGURES[fig]))
-            t0 = time.perf_counter()
-            try:
-                run_commands(keys[fig], commands, out / "logs", jobs, bar)
-            finally:
-                entry["wall_seconds"] += time.perf_counter() - t0
-                atomic_write_text(record_path, json.dumps(record, indent=1) + "\n")
+            with timed_record(entry, record, record_path) as tick:
+                run_commands(keys[fig], commands, out / "logs", jobs, bar, on_tick=tick)
     collect([out / "runs"], out)
     make_figures(out)
     claims = out / CLAIMS_MD
