@@ -112,8 +112,8 @@ def _log_name(key: str) -> str:
 def timed_record(entry: dict, record: dict, path: Path, every: float = 60.0) -> Iterator[Callable[[], None]]:
     """Add the wall time of the ``with`` block to ``entry["wall_seconds"]`` and save ``record`` (JSON)
     to ``path``: at the block's end, and whenever the ``tick`` it yields is called at least
-    ``every`` seconds after the last save. So a process killed without warning (the end of a
-    session) loses at most ``every`` seconds of its record, not the whole block's."""
+    ``every`` seconds after the last save. So a process killed without warning (a SIGKILL, a
+    machine going down) loses at most ``every`` seconds of its record, not the whole block's."""
     start, t0 = float(entry.get("wall_seconds", 0.0)), time.perf_counter()
     last = [t0]
 
