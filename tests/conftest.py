@@ -1,6 +1,7 @@
 import json
 from pathlib import Path
 
+import pytest
 import torch
 
 from fleet_rl.models.moments import PredictiveTerms
@@ -16,6 +17,23 @@ def reference_vectors(section: str) -> dict:
 
 
 torch.set_default_dtype(torch.float64)
+
+
+def pytest_report_header(config) -> str:
+    if torch.cuda.is_available():
+        return f"cuda tests: run on {torch.cuda.get_device_name()}"
+    return "cuda tests: deselected (torch sees no CUDA device)"
+
+
+def pytest_collection_modifyitems(config, items: list[pytest.Item]) -> None:
+    """Deselect the tests marked ``cuda`` where torch sees no GPU: they cannot run here, and a
+    CPU-only run reports them as deselected, not as skipped."""
+    if torch.cuda.is_available():
+        return
+    gpu = [item for item in items if item.get_closest_marker("cuda")]
+    if gpu:
+        config.hook.pytest_deselected(items=gpu)
+        items[:] = [item for item in items if not item.get_closest_marker("cuda")]
 
 
 def icm_data(rho: float, n: int = 100, outputs: int = 4, seed: int = 0):

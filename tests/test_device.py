@@ -1,6 +1,7 @@
 """The policy search's rollouts on another device (``device=cuda``).
 
-The CUDA tests run where torch sees a GPU and are skipped elsewhere. On a CPU-only machine the
+The tests marked ``cuda`` run where torch sees a GPU and are deselected elsewhere (``conftest.py``;
+``python -m pytest -m cuda`` runs only them). On a CPU-only machine the
 meta-device test still checks that a rollout creates every tensor on the device of its inputs (a
 tensor created on the CPU would meet a meta tensor and raise).
 """
@@ -26,7 +27,6 @@ from fleet_rl.pilco.rollout import RolloutError, TaskSpec, rollout
 from fleet_rl.pilco.search import optimise_policy
 
 ROOT = Path(__file__).resolve().parents[1]
-CUDA = pytest.mark.skipif(not torch.cuda.is_available(), reason="torch sees no CUDA device")
 
 
 def _policy(spec: TaskSpec, seed: int, form: str, squash: str = "sin", noisy: bool = False):
@@ -66,7 +66,7 @@ def test_rollout_device_names_what_it_accepts():
             rollout_device("cuda")
 
 
-@CUDA
+@pytest.mark.cuda
 @pytest.mark.parametrize("form", ["weights", "pseudo", "congp"])
 def test_cuda_rollouts_agree_with_the_cpu_to_rounding(form):
     spec = TaskSpec.pendulum()
@@ -80,7 +80,7 @@ def test_cuda_rollouts_agree_with_the_cpu_to_rounding(form):
             torch.testing.assert_close(a, b, rtol=1e-7, atol=1e-10)
 
 
-@CUDA
+@pytest.mark.cuda
 def test_a_policy_search_on_cuda_leaves_its_policy_on_the_cpu():
     spec = TaskSpec.pendulum()
     policy = _policy(spec, 0, "pseudo")
@@ -88,7 +88,7 @@ def test_a_policy_search_on_cuda_leaves_its_policy_on_the_cpu():
     assert value > 0 and all(p.device.type == "cpu" for p in policy.parameters())
 
 
-@CUDA
+@pytest.mark.cuda
 def test_the_command_line_runs_an_experiment_with_device_cuda(tmp_path):
     out = tmp_path / "run"
     tiny = ["episodes=1", "horizon=5", "optim.iterations=2", "model.fit_iterations=5", "trials=2"]
