@@ -70,6 +70,23 @@ def test_quick_preset_runs_every_figure_collects_and_reports_and_a_rerun_skips(t
     assert {p: (out / p).read_bytes() for p in before} == before  # finished runs are skipped, not rerun
     assert "already finished" in (out / "logs" / "naive.txt").read_text()
 
+    # --report while Figure 3's runs go on: only the finished runs, no stale cart-pole files
+    for name in ("all_agents", "most_similar", "target_only"):
+        status = out / "runs" / name / "status.json"
+        status.write_text(json.dumps(json.loads(status.read_text()) | {"finished": False}))
+    logs = {p: p.read_bytes() for p in (out / "logs").iterdir()}
+    part = subprocess.run(
+        [*REPRODUCE, "--report", "--out", str(out)], cwd=out.parent, env=_env(), capture_output=True, text=True
+    )
+    assert part.returncode == 0, part.stderr[-2000:]
+    assert {p: p.read_bytes() for p in (out / "logs").iterdir()} == logs  # nothing ran
+    assert not (out / "cartpole.csv").exists() and not (out / "figure3_cartpole.png").exists()
+    assert (out / "pendulum.csv").read_bytes() == before["pendulum.csv"]
+    claims = (out / "claims.md").read_text()
+    assert "left out until they finish): all_agents, most_similar, target_only" in claims
+    assert "| (3) Figure 3" in claims and claims.count("| not run |") == 2
+    assert "min so far (not finished) |" in claims.split("| Figure 3 |")[1].splitlines()[0]
+
 
 def test_bad_arguments_get_one_line_before_any_run(tmp_path):
     for args, expected in (

@@ -193,14 +193,27 @@ def _held_at_last(runs_root: Path) -> dict[str, str]:
     return out
 
 
-def claims_report(results: str | Path, runs_root: str | Path, record: dict | None = None) -> str:
+def _figure_finished(experiments: list[str], prov: pd.DataFrame) -> bool:
+    """Whether every experiment of a figure has runs below the root, all of them finished."""
+    for name in experiments:
+        runs = prov[prov["run"].map(lambda r, name=name: r.split("/")[0] == name)]
+        if runs.empty or not runs["finished"].all():
+            return False
+    return True
+
+
+def claims_report(
+    results: str | Path, runs_root: str | Path, record: dict | None = None, finished_only: bool = False
+) -> str:
     """The text of ``claims.md`` for the collected CSVs in ``results`` and the runs below ``runs_root``.
 
     Args:
         results: the directory holding ``pendulum.csv``, ``cartpole.csv`` and ``correlations.csv``.
         runs_root: the directory holding the run directories (their ``status.json`` and checkpoints).
-        record: the reproduction's record (``{"experiments": {name: {"wall_seconds": s, ...}},
-            "command": ...}``), or ``None``.
+        record: the reproduction's record (``{"figures": {name: {"experiments": [...],
+            "wall_seconds": s}}, "command": ...}``), or ``None``.
+        finished_only: the CSVs were collected from the finished runs only (the report says that
+            the unfinished ones are left out, not included).
     """
     results, runs_root = Path(results), Path(runs_root)
     pend = read_episodes(results / "pendulum.csv") if (results / "pendulum.csv").exists() else None
@@ -224,7 +237,8 @@ def claims_report(results: str | Path, runs_root: str | Path, record: dict | Non
         )
     unfinished = prov[~prov["finished"]]["run"].tolist()
     if unfinished:
-        lines.append(f"**Unfinished runs** (their rows so far are included): {', '.join(unfinished)}.")
+        how = "left out until they finish" if finished_only else "their rows so far are included"
+        lines.append(f"**Unfinished runs** ({how}): {', '.join(unfinished)}.")
     lines += [
         "",
         "| the paper | ours | verdict |",
@@ -248,7 +262,8 @@ def claims_report(results: str | Path, runs_root: str | Path, record: dict | Non
         lines += ["", "## How it ran", "", f"`{record.get('command', 'python scripts/reproduce.py')}`", ""]
         lines += ["| figure | experiments | wall time |", "|---|---|---|"]
         for name, r in record.get("figures", {}).items():
-            lines.append(f"| {name} | {', '.join(r['experiments'])} | {r['wall_seconds'] / 60:.1f} min |")
+            done = "" if _figure_finished(r["experiments"], prov) else " so far (not finished)"
+            lines.append(f"| {name} | {', '.join(r['experiments'])} | {r['wall_seconds'] / 60:.1f} min{done} |")
         total = sum(r["wall_seconds"] for r in record.get("figures", {}).values())
         lines += [
             "",

@@ -11,6 +11,9 @@ draws the figures (:func:`~fleet_rl.fleet.plots.make_figures`) and writes ``OUT/
 (:func:`~fleet_rl.fleet.claims.claims_report`). ``OUT/reproduction.json`` records the command and
 each figure's wall time, summed over the invocations that ran it.
 
+``--report`` runs nothing: it collects the runs that have finished, draws their figures and writes
+``claims.md`` for them (the rest reported as not run), e.g. while a long reproduction goes on.
+
 ``--quick`` is a first check that finishes in minutes: 2 trials, 3 learned episodes, 20 search
 iterations without restarts, 3 pre-training episodes per fleet agent and three masses in Figure 2,
 written to ``outputs/reproduce_quick``. Its numbers say nothing about the paper's claims.
@@ -35,8 +38,9 @@ from tqdm import tqdm
 from fleet_rl.fleet.claims import claims_report
 from fleet_rl.fleet.collect import collect
 from fleet_rl.fleet.config import EXPERIMENTS
+from fleet_rl.fleet.plots import FIGURES as PLOT_FIGURES
 from fleet_rl.fleet.plots import make_figures
-from fleet_rl.fleet.results import atomic_write_text
+from fleet_rl.fleet.results import CORRELATIONS_CSV, SELECTION_CSV, atomic_write_text
 
 __all__ = [
     "FIGURES",
@@ -44,6 +48,7 @@ __all__ = [
     "RECORD_JSON",
     "CLAIMS_MD",
     "reproduce",
+    "report",
     "run_commands",
     "run_command",
     "timed_record",
@@ -76,6 +81,15 @@ QUICK = {
 SPLIT = {"correlation_sweep": 2}
 RECORD_JSON = "reproduction.json"
 CLAIMS_MD = "claims.md"
+# what report() writes beside the runs: the collected CSVs and the figures
+_COLLECTED = (
+    "pendulum.csv",
+    "cartpole.csv",
+    CORRELATIONS_CSV,
+    SELECTION_CSV,
+    *(name for name, _, _ in PLOT_FIGURES.values()),
+    "figure2_correlations.png",
+)
 _RUN_PY = Path(__file__).resolve().parents[2] / "scripts" / "run.py"
 
 
@@ -231,10 +245,36 @@ def reproduce(
             log.info("%s: %s", fig, ", ".join(FIGURES[fig]))
             with timed_record(entry, record, record_path) as tick:
                 run_commands(keys[fig], commands, out / "logs", jobs, bar, on_tick=tick)
-    collect([out / "runs"], out)
-    make_figures(out)
+    return report(out, record)
+
+
+def _remove_stale(out: Path, written: set[str]) -> None:
+    for name in set(_COLLECTED) - written:
+        (out / name).unlink(missing_ok=True)
+
+
+def report(out: str | Path, record: dict | None = None, finished_only: bool = False) -> Path:
+    """Collect the runs below ``out/runs``, draw the figures and write ``out/claims.md``; return its path.
+
+    Args:
+        out: a reproduction's output directory.
+        record: its record (default: ``out/reproduction.json`` as it stands).
+        finished_only: leave out the runs that have not finished (``reproduce.py --report``: the
+            figures and claims of the part of a reproduction that has finished, while the rest runs).
+
+    Raises:
+        ValueError: ``out`` holds no (finished) run.
+    """
+    out = Path(out).resolve()
+    if not (out / "runs").is_dir():
+        raise ValueError(f"{out} holds no runs directory: run the reproduction first")
+    if record is None and (out / RECORD_JSON).exists():
+        record = json.loads((out / RECORD_JSON).read_text())
+    written = {p.name for p in collect([out / "runs"], out, finished_only=finished_only).values()}
+    _remove_stale(out, written)  # CSVs of runs no longer there (or not finished), before the figures
+    _remove_stale(out, written | {p.name for p in make_figures(out)})
     claims = out / CLAIMS_MD
-    atomic_write_text(claims, claims_report(out, out / "runs", record))
+    atomic_write_text(claims, claims_report(out, out / "runs", record, finished_only=finished_only))
     return claims
 
 
@@ -277,11 +317,19 @@ def main(argv: list[str] | None = None) -> None:
         default=None,
         help="output directory (default results/reproduction; --quick: outputs/reproduce_quick)",
     )
+    parser.add_argument(
+        "--report",
+        action="store_true",
+        help="run nothing: collect the finished runs, draw their figures and write claims.md",
+    )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     trials = args.trials if args.trials is not None else (QUICK["trials"] if args.quick else 10)
     out = args.out or Path("outputs/reproduce_quick" if args.quick else "results/reproduction")
     overrides = [*(QUICK["all"] if args.quick else []), *args.overrides]
     per = {"correlation_sweep": QUICK["correlation_sweep"]} if args.quick else {}
+    if args.report:
+        run_command("reproduce", lambda: report(out, finished_only=True))
+        return
     command = "python scripts/reproduce.py " + shlex.join(argv if argv is not None else sys.argv[1:])
     run_command("reproduce", lambda: reproduce(out, trials, args.jobs, overrides, per, args.figure, command.strip()))
