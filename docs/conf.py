@@ -12,4 +12,4 @@ napoleon_google_docstring = True
 napoleon_numpy_docstring = False
 myst_heading_anchors = 3
 html_theme = "alabaster"
-suppress_warnings = ["myst.xref_missing", "myst.header"]
+suppress_warnings = ["myst.header"]

@@ -7,6 +7,7 @@ import argparse
 import logging
 import sys
 
+from fleet_rl.errors import FleetRLError
 from fleet_rl.fleet.collect import collect
 
 
@@ -19,7 +20,7 @@ def main() -> None:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
         written = collect(args.roots, args.out, finished_only=args.finished_only)
-    except ValueError as err:
+    except (ValueError, FleetRLError) as err:
         print(f"collect: error: {err}", file=sys.stderr)
         sys.exit(2)
     for path in written.values():

@@ -9,6 +9,7 @@ Adds up the ``fit_seconds`` and ``policy_seconds`` of the runs' rows (each plan 
 import argparse
 import sys
 
+from fleet_rl.errors import FleetRLError
 from fleet_rl.fleet.collect import compute_time
 
 
@@ -19,7 +20,7 @@ def main() -> None:
     args = parser.parse_args()
     try:
         table = compute_time(args.roots, args.cache)
-    except ValueError as err:
+    except (ValueError, FleetRLError) as err:
         print(f"compute_time: error: {err}", file=sys.stderr)
         sys.exit(2)
     print(table.to_string(index=False, float_format=lambda v: f"{v:.2f}"))

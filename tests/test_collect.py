@@ -11,6 +11,7 @@ import pandas as pd
 import pytest
 import torch
 
+from fleet_rl.errors import RunDirectoryError
 from fleet_rl.fleet.collect import collect, compute_time
 from fleet_rl.fleet.results import (
     CORRELATION_COLUMNS,
@@ -106,7 +107,7 @@ def test_collect_and_plot_scripts_write_the_files(tmp_path):
 def test_collect_refuses_overlapping_runs(tmp_path):
     _fixture_sweep(tmp_path / "a", seeds=(0,))
     _fixture_sweep(tmp_path / "b", seeds=(0,))
-    with pytest.raises(ValueError, match="runs overlap"):
+    with pytest.raises(RunDirectoryError, match="runs overlap"):
         collect([tmp_path / "a", tmp_path / "b"], tmp_path / "results")
 
 
@@ -169,7 +170,7 @@ def test_compute_time_counts_each_plan_once(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     assert "total: 0.10 h over 10 learned episodes" in r.stdout
-    with pytest.raises(ValueError, match="no such cache directory"):
+    with pytest.raises(RunDirectoryError, match="no such cache directory"):
         compute_time([root], [tmp_path / "no_cache"])
 
 

@@ -16,9 +16,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 
 from fleet_rl.errors import RunDirectoryError
-from fleet_rl.fleet.checkpoint import load_samples
+from fleet_rl.fleet.checkpoint import FORMAT, load_samples
 from fleet_rl.fleet.results import CORRELATION_COLUMNS, EPISODE_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -284,6 +285,23 @@ def test_an_unreadable_checkpoint_stops_the_run_with_one_line(tmp_path, content)
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "checkpoint.pt cannot be read as a checkpoint" in lines[0], r.stderr
     assert "move it away" in lines[0]
+    assert (out / "checkpoint.pt").read_bytes() == content and not (out / "episodes.csv").exists()
+
+
+def test_a_checkpoint_of_an_older_format_stops_the_run_with_one_line(tmp_path):
+    """A readable checkpoint of another format stops the run before any compute, with one line
+    naming the file, both formats and the way out; the file is left as it was."""
+    out = tmp_path / "run"
+    out.mkdir()
+    torch.save({"format": FORMAT - 1, "config_hash": "0" * 64}, out / "checkpoint.pt")
+    content = (out / "checkpoint.pt").read_bytes()
+    r = subprocess.run(
+        [*RUN, "+experiment=naive", *TINY, f"hydra.run.dir={out}"], cwd=tmp_path, capture_output=True, text=True
+    )
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    expected = f"checkpoint.pt is a checkpoint of format {FORMAT - 1}, this version reads format {FORMAT}"
+    assert len(lines) == 1 and expected in lines[0] and "move it away" in lines[0], r.stderr
     assert (out / "checkpoint.pt").read_bytes() == content and not (out / "episodes.csv").exists()
 
 

@@ -11,20 +11,10 @@ defaults:
   - scenario: ${env}   # the environment's settings where the paper is silent (cart-pole: pilco-matlab's)
   - _self_
 
-seed: 0
-trials: 1          # seeds seed, seed+1, ..., seed+trials-1 in lockstep, in one process and one run directory
-episodes: 7        # learned episodes after the random one (episode 0)
-horizon: 40        # steps per episode and planning horizon
-cache_dir: ${hydra:runtime.cwd}/outputs/cache   # fleet agents' pre-training (cart-pole)
-stop_after_episode: null   # stop (as if killed) after this episode; rerunning continues the run
-progress: null     # progress bars; null: only when stderr is a terminal
-threads: 0         # torch threads per run (0: torch's default); e.g. 1 with hydra/launcher=joblib
-
-# fleet agents' own target-only PILCO (cart-pole), cached per seed
-pretrain:
-  episodes: ${episodes}
-  horizon: ${horizon}
-  iterations: ${optim.iterations}
+# Top-level keys (seed, trials, episodes, horizon, cache_dir, stop_after_episode, progress, threads,
+# device, mass_grid) and the fleet agents' pre-training budget (pretrain.*: by default the run's own
+# episodes, horizon and optim.iterations) take their defaults from the schema;
+# `python scripts/run.py +experiment=NAME --cfg job` prints the whole configuration.
 
 hydra:
   job:

@@ -40,7 +40,7 @@ __all__ = [
 ]
 
 CHECKPOINT = "checkpoint.pt"
-FORMAT = 3  # 3: the trials of a lockstep run (``trials=K``), each with its own RNGs; the code versions
+FORMAT = 3  # the trials of a lockstep run (``trials=K``), each with its own RNGs, and the code versions
 _FIELDS = ("states", "actions", "rewards")
 
 # keys that do not change the results (how long to run, how to show progress, where the cache is)

@@ -21,6 +21,7 @@ from pathlib import Path
 import pandas as pd
 import torch
 
+from fleet_rl.errors import RunDirectoryError
 from fleet_rl.fleet.results import (
     CORRELATION_COLUMNS,
     CORRELATIONS_CSV,
@@ -46,7 +47,7 @@ def find_runs(roots) -> list[Path]:
     runs = set()
     for root in map(Path, roots):
         if not root.exists():
-            raise ValueError(f"no such directory: {root}")
+            raise RunDirectoryError(f"no such directory: {root}")
         runs |= {p.parent for p in root.rglob(EPISODES_CSV)}
     return sorted(runs)
 
@@ -66,7 +67,7 @@ def _check_unique(df: pd.DataFrame, key: list[str], what: str) -> None:
     if dup.any():
         first = df[dup].iloc[0]
         where = ", ".join(f"{k}={first[k]}" for k in key)
-        raise ValueError(f"{int(dup.sum())} rows of {what} share their key ({where}, ...): runs overlap")
+        raise RunDirectoryError(f"{int(dup.sum())} rows of {what} share their key ({where}, ...): runs overlap")
 
 
 def collect(roots, out_dir: str | Path = "results", finished_only: bool = False) -> dict[str, Path]:
@@ -77,11 +78,11 @@ def collect(roots, out_dir: str | Path = "results", finished_only: bool = False)
             included, with a warning), e.g. to commit the finished part of a sweep still running.
 
     Raises:
-        ValueError: no runs, or overlapping runs.
+        RunDirectoryError: no runs, or overlapping runs.
     """
     runs = find_runs(roots)
     if not runs:
-        raise ValueError(f"no {EPISODES_CSV} below {', '.join(map(str, roots))}")
+        raise RunDirectoryError(f"no {EPISODES_CSV} below {', '.join(map(str, roots))}")
     episodes, correlations, selection = [], [], []
     for run in runs:
         if (run / STATUS_JSON).exists() and not _finished(run):
@@ -94,7 +95,7 @@ def collect(roots, out_dir: str | Path = "results", finished_only: bool = False)
             correlations.append(pd.read_csv(run / CORRELATIONS_CSV))
         selection += _selection_rows(run)
     if not episodes:
-        raise ValueError(f"no finished run below {', '.join(map(str, roots))}")
+        raise RunDirectoryError(f"no finished run below {', '.join(map(str, roots))}")
     df = pd.concat(episodes, ignore_index=True)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -171,7 +172,7 @@ def compute_time(roots, cache_dirs=()) -> pd.DataFrame:
     ``*.pt`` exists) in ``cache_dirs``, as experiment ``pretrain``.
 
     Raises:
-        ValueError: a cache directory does not exist, or nothing to count.
+        RunDirectoryError: a cache directory does not exist, or nothing to count.
 
     Returns:
         One row per experiment: ``runs`` (run directories or pre-trained agents), ``finished``,
@@ -183,13 +184,13 @@ def compute_time(roots, cache_dirs=()) -> pd.DataFrame:
         frames.append(read_episodes(run / EPISODES_CSV).assign(_run=str(run), _finished=_finished(run)))
     for d in map(Path, cache_dirs):
         if not d.is_dir():
-            raise ValueError(f"no such cache directory: {d}")
+            raise RunDirectoryError(f"no such cache directory: {d}")
     cached = {p.resolve() for d in map(Path, cache_dirs) for p in [*d.glob("*.pt"), *d.glob("*.partial")]}
     for path in sorted(p for p in cached if p.suffix == ".pt" or not p.with_suffix(".pt").exists()):
         rows = torch.load(path, weights_only=True)["rows"]
         frames.append(pd.DataFrame(rows).assign(_run=str(path), _finished=path.suffix == ".pt"))
     if not frames:
-        raise ValueError(f"no {EPISODES_CSV} below {', '.join(map(str, roots))} and no cached pre-training")
+        raise RunDirectoryError(f"no {EPISODES_CSV} below {', '.join(map(str, roots))} and no cached pre-training")
     df = pd.concat(frames, ignore_index=True)
     df = df[df["episode"] > 0]
     if "mass_b" not in df:

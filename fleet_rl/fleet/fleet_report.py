@@ -35,6 +35,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 from scipy import stats
 
+from fleet_rl.errors import RunDirectoryError
 from fleet_rl.fleet.claims import ALPHA
 from fleet_rl.fleet.plots import ci95
 from fleet_rl.fleet.results import MATRICES_JSON, MEMBERS_CSV, atomic_write_text
@@ -63,7 +64,7 @@ def load_fleet_runs(root: str | Path) -> tuple[pd.DataFrame, list[dict], pd.Data
         if members is None and (csv.parent / MEMBERS_CSV).exists():
             members = pd.read_csv(csv.parent / MEMBERS_CSV)
     if not frames:
-        raise ValueError(f"no fleet runs (episodes.csv of +experiment=fleet) below {root}")
+        raise RunDirectoryError(f"no fleet runs (episodes.csv of +experiment=fleet) below {root}")
     return pd.concat(frames, ignore_index=True), matrices, members
 
 

@@ -35,6 +35,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from fleet_rl.errors import RunDirectoryError
 from fleet_rl.fleet.claims import claims_report
 from fleet_rl.fleet.collect import collect
 from fleet_rl.fleet.config import EXPERIMENTS
@@ -263,11 +264,11 @@ def report(out: str | Path, record: dict | None = None, finished_only: bool = Fa
             figures and claims of the part of a reproduction that has finished, while the rest runs).
 
     Raises:
-        ValueError: ``out`` holds no (finished) run.
+        RunDirectoryError: ``out`` holds no (finished) run.
     """
     out = Path(out).resolve()
     if not (out / "runs").is_dir():
-        raise ValueError(f"{out} holds no runs directory: run the reproduction first")
+        raise RunDirectoryError(f"{out} holds no runs directory: run the reproduction first")
     if record is None and (out / RECORD_JSON).exists():
         record = json.loads((out / RECORD_JSON).read_text())
     written = {p.name for p in collect([out / "runs"], out, finished_only=finished_only).values()}
@@ -284,14 +285,14 @@ def _interrupt(signum, frame) -> None:
 
 def run_command(prog: str, call: Callable[[], Path]) -> None:
     """Run ``call`` (which returns a report's path) as the command ``prog``: a SIGTERM stops it (and
-    its runs, which resume later) like Ctrl-C; a bad argument exits 2 and a failed run 1, each with
-    one line on stderr; a stop exits 130; otherwise print the report and its path."""
+    its runs, which resume later) like Ctrl-C; a bad argument or run directory exits 2 and a failed
+    run 1, each with one line on stderr; a stop exits 130; otherwise print the report and its path."""
     signal.signal(signal.SIGTERM, _interrupt)  # a terminated command stops its runs too
     try:
         report = call()
-    except (ValueError, RuntimeError) as err:
+    except (ValueError, RunDirectoryError, RuntimeError) as err:
         print(f"{prog}: error: {err}", file=sys.stderr)
-        sys.exit(2 if isinstance(err, ValueError) else 1)
+        sys.exit(1 if isinstance(err, RuntimeError) else 2)
     except KeyboardInterrupt:
         print(f"{prog}: stopped; rerun the same command to continue", file=sys.stderr)
         sys.exit(130)
