@@ -176,6 +176,27 @@ def test_a_split_experiment_runs_consecutive_blocks_of_the_seeds():
     assert _runs("naive", 10) == [("naive", 0, 10)]
 
 
+def test_the_record_gives_each_figure_its_wall_time_its_state_and_its_note(tmp_path):
+    runs = tmp_path / "runs"
+    for name, finished in (("naive", True), ("target_only", False)):
+        (runs / name).mkdir(parents=True)
+        (runs / name / "episodes.csv").write_text("experiment\n")
+        (runs / name / "status.json").write_text(json.dumps({"finished": finished, "code_versions": ["c0ffee"]}))
+    record = {
+        "command": "python scripts/reproduce.py",
+        "jobs": 2,
+        "figures": {
+            "Figure 1": {"experiments": ["naive"], "wall_seconds": 600.0, "note": "5 more minutes unrecorded"},
+            "Figure 3": {"experiments": ["target_only"], "wall_seconds": 120.0},
+        },
+    }
+    text = claims_report(tmp_path, runs, record)
+    assert "| Figure 1 | naive | 10.0 min |" in text
+    assert "| Figure 3 | target_only | 2.0 min so far (not finished) |" in text
+    assert "12.0 min in all" in text and "\nFigure 1: 5 more minutes unrecorded\n" in text
+    assert "**Unfinished runs** (their rows so far are included): target_only." in text
+
+
 def test_the_wall_time_record_is_saved_while_the_runs_go_on(tmp_path):
     from fleet_rl.fleet.reproduce import run_commands, timed_record
 

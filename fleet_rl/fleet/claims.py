@@ -211,7 +211,8 @@ def claims_report(
         results: the directory holding ``pendulum.csv``, ``cartpole.csv`` and ``correlations.csv``.
         runs_root: the directory holding the run directories (their ``status.json`` and checkpoints).
         record: the reproduction's record (``{"figures": {name: {"experiments": [...],
-            "wall_seconds": s}}, "command": ...}``), or ``None``.
+            "wall_seconds": s}}, "command": ...}``), or ``None``. A figure's optional ``"note"``
+            (e.g. time that ran but was not recorded) is printed under the table.
         finished_only: the CSVs were collected from the finished runs only (the report says that
             the unfinished ones are left out, not included).
     """
@@ -270,6 +271,9 @@ def claims_report(
             f"{total / 60:.1f} min in all. A figure's experiments ran {record.get('jobs', 1)} at a time, one "
             "thread each; its wall time is summed over the invocations that ran it (a resumed run adds the rest).",
         ]
+        for name, r in record.get("figures", {}).items():
+            if r.get("note"):
+                lines += ["", f"{name}: {r['note']}"]
     lines += ["", "## Runs", "", "| run | finished | config hash | code version(s) |", "|---|---|---|---|"]
     lines += [f"| `{r.run}` | {r.finished} | `{r.config_hash[:12]}` | `{r.code_versions}` |" for r in prov.itertuples()]
     lines.append("")
