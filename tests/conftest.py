@@ -20,6 +20,7 @@ torch.set_default_dtype(torch.float64)
 
 
 def pytest_report_header(config) -> str:
+    """Say in the header whether the tests marked ``cuda`` run here."""
     if torch.cuda.is_available():
         return f"cuda tests: run on {torch.cuda.get_device_name()}"
     return "cuda tests: deselected (torch sees no CUDA device)"

@@ -69,6 +69,8 @@ def test_quick_preset_runs_every_figure_collects_and_reports_and_a_rerun_skips(t
     assert again.returncode == 0, again.stderr[-2000:]
     assert {p: (out / p).read_bytes() for p in before} == before  # finished runs are skipped, not rerun
     assert "already finished" in (out / "logs" / "naive.txt").read_text()
+    # the finished figures' wall times are the time their runs computed, not grown by the check
+    assert json.loads((out / "reproduction.json").read_text())["figures"] == record["figures"]
 
     # --report while Figure 3's runs go on: only the finished runs, no stale cart-pole files
     for name in ("all_agents", "most_similar", "target_only"):
@@ -98,6 +100,13 @@ def test_bad_arguments_get_one_line_before_any_run(tmp_path):
         assert not (tmp_path / "x" / "runs").exists()
     r = subprocess.run([*REPRODUCE, "--figure", "Figure 9"], capture_output=True, text=True)
     assert r.returncode == 2 and "invalid choice" in r.stderr
+    r = subprocess.run(
+        [*REPRODUCE, "--report", "--trials", "2", "--out", str(tmp_path / "x")], capture_output=True, text=True
+    )
+    assert r.returncode == 2 and r.stderr.strip() == "reproduce: error: --report runs nothing, so --trials cannot apply"
+    r = subprocess.run([*REPRODUCE, "--report", "--out", str(tmp_path / "none")], capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "holds no runs directory" in r.stderr
+    assert not (tmp_path / "none").exists()
 
 
 def _frame(experiment: str, env: str, totals: list[float], shared: str | None = None) -> pd.DataFrame:

@@ -196,7 +196,7 @@ def _held_at_last(runs_root: Path) -> dict[str, str]:
 def _figure_finished(experiments: list[str], prov: pd.DataFrame) -> bool:
     """Whether every experiment of a figure has runs below the root, all of them finished."""
     for name in experiments:
-        runs = prov[prov["run"].map(lambda r, name=name: r.split("/")[0] == name)]
+        runs = prov[prov["run"].map(lambda r, name=name: Path(r).parts[0] == name)]
         if runs.empty or not runs["finished"].all():
             return False
     return True

@@ -35,7 +35,7 @@ from fleet_rl.fleet.results import (
     read_episodes,
 )
 
-__all__ = ["find_runs", "collect", "compute_time"]
+__all__ = ["find_runs", "run_finished", "collect", "compute_time"]
 
 log = logging.getLogger(__name__)
 
@@ -52,7 +52,7 @@ def find_runs(roots) -> list[Path]:
     return sorted(runs)
 
 
-def _finished(run: Path) -> bool:
+def run_finished(run: Path) -> bool:
     """Whether the run's ``status.json`` says it finished (``False`` without one)."""
     status = run / STATUS_JSON
     return status.exists() and bool(json.loads(status.read_text()).get("finished", False))
@@ -85,7 +85,7 @@ def collect(roots, out_dir: str | Path = "results", finished_only: bool = False)
         raise RunDirectoryError(f"no {EPISODES_CSV} below {', '.join(map(str, roots))}")
     episodes, correlations, selection = [], [], []
     for run in runs:
-        if (run / STATUS_JSON).exists() and not _finished(run):
+        if (run / STATUS_JSON).exists() and not run_finished(run):
             if finished_only:
                 log.info("run %s is not finished: left out", run)
                 continue
@@ -181,7 +181,7 @@ def compute_time(roots, cache_dirs=()) -> pd.DataFrame:
     """
     frames = []
     for run in find_runs(roots):
-        frames.append(read_episodes(run / EPISODES_CSV).assign(_run=str(run), _finished=_finished(run)))
+        frames.append(read_episodes(run / EPISODES_CSV).assign(_run=str(run), _finished=run_finished(run)))
     for d in map(Path, cache_dirs):
         if not d.is_dir():
             raise RunDirectoryError(f"no such cache directory: {d}")

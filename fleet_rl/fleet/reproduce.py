@@ -37,7 +37,7 @@ from tqdm import tqdm
 
 from fleet_rl.errors import RunDirectoryError
 from fleet_rl.fleet.claims import claims_report
-from fleet_rl.fleet.collect import collect
+from fleet_rl.fleet.collect import collect, run_finished
 from fleet_rl.fleet.config import EXPERIMENTS
 from fleet_rl.fleet.plots import FIGURES as PLOT_FIGURES
 from fleet_rl.fleet.plots import make_figures
@@ -83,14 +83,8 @@ SPLIT = {"correlation_sweep": 2}
 RECORD_JSON = "reproduction.json"
 CLAIMS_MD = "claims.md"
 # what report() writes beside the runs: the collected CSVs and the figures
-_COLLECTED = (
-    "pendulum.csv",
-    "cartpole.csv",
-    CORRELATIONS_CSV,
-    SELECTION_CSV,
-    *(name for name, _, _ in PLOT_FIGURES.values()),
-    "figure2_correlations.png",
-)
+_CSVS = ("pendulum.csv", "cartpole.csv", CORRELATIONS_CSV, SELECTION_CSV)
+_FIGURES = (*(name for name, _, _ in PLOT_FIGURES.values()), "figure2_correlations.png")
 _RUN_PY = Path(__file__).resolve().parents[2] / "scripts" / "run.py"
 
 
@@ -244,13 +238,20 @@ def reproduce(
         for fig in figures:
             entry = record["figures"].setdefault(fig, {"experiments": FIGURES[fig], "wall_seconds": 0.0})
             log.info("%s: %s", fig, ", ".join(FIGURES[fig]))
+            if all(run_finished(out / "runs" / key) for key in keys[fig]):
+                # still launched, so that each run checks its configuration, but not timed: the
+                # figure's wall time is the time its runs computed
+                run_commands(keys[fig], commands, out / "logs", jobs, bar)
+                continue
             with timed_record(entry, record, record_path) as tick:
                 run_commands(keys[fig], commands, out / "logs", jobs, bar, on_tick=tick)
     return report(out, record)
 
 
-def _remove_stale(out: Path, written: set[str]) -> None:
-    for name in set(_COLLECTED) - written:
+def _remove_stale(out: Path, names: set[str], written: set[str]) -> None:
+    """Delete the files ``names - written`` of ``out``: collected files of runs that are no
+    longer there (or, for ``--report``, not finished), which would otherwise be read as current."""
+    for name in names - written:
         (out / name).unlink(missing_ok=True)
 
 
@@ -271,9 +272,9 @@ def report(out: str | Path, record: dict | None = None, finished_only: bool = Fa
         raise RunDirectoryError(f"{out} holds no runs directory: run the reproduction first")
     if record is None and (out / RECORD_JSON).exists():
         record = json.loads((out / RECORD_JSON).read_text())
-    written = {p.name for p in collect([out / "runs"], out, finished_only=finished_only).values()}
-    _remove_stale(out, written)  # CSVs of runs no longer there (or not finished), before the figures
-    _remove_stale(out, written | {p.name for p in make_figures(out)})
+    csvs = {p.name for p in collect([out / "runs"], out, finished_only=finished_only).values()}
+    _remove_stale(out, set(_CSVS), csvs)  # before the figures, which read them
+    _remove_stale(out, set(_FIGURES), {p.name for p in make_figures(out)})
     claims = out / CLAIMS_MD
     atomic_write_text(claims, claims_report(out, out / "runs", record, finished_only=finished_only))
     return claims
@@ -330,6 +331,18 @@ def main(argv: list[str] | None = None) -> None:
     overrides = [*(QUICK["all"] if args.quick else []), *args.overrides]
     per = {"correlation_sweep": QUICK["correlation_sweep"]} if args.quick else {}
     if args.report:
+        given = [
+            opt
+            for opt, v in (
+                ("--quick", args.quick),
+                ("--trials", args.trials is not None),
+                ("--figure", args.figure),
+                ("KEY=VALUE", args.overrides),
+            )
+            if v
+        ]
+        if given:
+            parser.exit(2, f"reproduce: error: --report runs nothing, so {', '.join(given)} cannot apply\n")
         run_command("reproduce", lambda: report(out, finished_only=True))
         return
     command = "python scripts/reproduce.py " + shlex.join(argv if argv is not None else sys.argv[1:])
