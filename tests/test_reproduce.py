@@ -109,6 +109,21 @@ def test_bad_arguments_get_one_line_before_any_run(tmp_path):
     assert not (tmp_path / "none").exists()
 
 
+def test_an_unfinished_run_of_another_code_version_stops_the_command_before_any_run(tmp_path):
+    """Continuing a run that another code version started would make the reproduction one of
+    several versions: one line, naming the version and the way out, and nothing runs."""
+    out = tmp_path / "repro"
+    run = out / "runs" / "naive"
+    run.mkdir(parents=True)
+    status = {"finished": False, "config_hash": "ab" * 32, "code_versions": ["0123456789abcdef" * 2 + "01234567"]}
+    (run / "status.json").write_text(json.dumps(status))
+    r = subprocess.run([*REPRODUCE, "--figure", "Figure 1", "--out", str(out)], capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0, r.stderr
+    assert "was started by code version 0123456789abcdef" in r.stderr and "--mixed-versions" in r.stderr
+    assert "git worktree add DIR 0123456789ab" in r.stderr
+    assert not (out / "logs").exists() and sorted(p.name for p in run.iterdir()) == ["status.json"]
+
+
 def _frame(experiment: str, env: str, totals: list[float], shared: str | None = None) -> pd.DataFrame:
     rows = []
     for seed, total in enumerate(totals):

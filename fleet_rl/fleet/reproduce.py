@@ -11,6 +11,10 @@ draws the figures (:func:`~fleet_rl.fleet.plots.make_figures`) and writes ``OUT/
 (:func:`~fleet_rl.fleet.claims.claims_report`). ``OUT/reproduction.json`` records the command and
 each figure's wall time, summed over the invocations that ran it.
 
+A run that another code version started and did not finish stops the command before anything runs
+(continue it from a checkout of that version, or pass ``--mixed-versions``): a reproduction is
+meant to come from one code version, and ``claims.md`` says whether it does.
+
 ``--report`` runs nothing: it collects the runs that have finished, draws their figures and writes
 ``claims.md`` for them (the rest reported as not run), e.g. while a long reproduction goes on.
 
@@ -41,7 +45,8 @@ from fleet_rl.fleet.collect import collect, run_finished
 from fleet_rl.fleet.config import EXPERIMENTS
 from fleet_rl.fleet.plots import FIGURES as PLOT_FIGURES
 from fleet_rl.fleet.plots import make_figures
-from fleet_rl.fleet.results import CORRELATIONS_CSV, SELECTION_CSV, atomic_write_text
+from fleet_rl.fleet.provenance import code_version
+from fleet_rl.fleet.results import CORRELATIONS_CSV, SELECTION_CSV, STATUS_JSON, atomic_write_text
 
 __all__ = [
     "FIGURES",
@@ -195,6 +200,7 @@ def reproduce(
     per_experiment: dict[str, list[str]] | None = None,
     figures: list[str] | None = None,
     command: str = "python scripts/reproduce.py",
+    mixed_versions: bool = False,
 ) -> Path:
     """Run (or continue) the reproduction into ``out``; return the path of ``claims.md``.
 
@@ -206,9 +212,13 @@ def reproduce(
         per_experiment: more overrides by experiment name.
         figures: the figures to run (default: all of :data:`FIGURES`).
         command: the command line, for the record.
+        mixed_versions: continue runs that another code version started (``claims.md`` then
+            lists every version); by default that stops the command before anything runs.
 
     Raises:
         ValueError: a bad argument (before anything runs).
+        RunDirectoryError: an unfinished run was started by another code version (before anything
+            runs), unless ``mixed_versions``.
         RuntimeError: an experiment failed (its log is named).
     """
     if trials < 1 or jobs < 1:
@@ -233,6 +243,8 @@ def reproduce(
             for key, seed, k in _runs(name, trials):
                 commands[key] = _command(key, name, out, seed, k, extra)
                 keys[fig].append(key)
+    if not mixed_versions:
+        _check_versions([out / "runs" / key for key in commands])
     names = list(commands)
     with tqdm(total=len(names), desc="reproduce", unit="run") as bar:
         for fig in figures:
@@ -246,6 +258,24 @@ def reproduce(
             with timed_record(entry, record, record_path) as tick:
                 run_commands(keys[fig], commands, out / "logs", jobs, bar, on_tick=tick)
     return report(out, record)
+
+
+def _check_versions(runs: list[Path]) -> None:
+    """Stop before anything runs if an unfinished run was started by another code version than
+    this checkout's: a reproduction is meant to come from one."""
+    here = code_version()
+    for run in runs:
+        status = run / STATUS_JSON
+        if not status.exists() or run_finished(run):
+            continue
+        theirs = [v for v in json.loads(status.read_text()).get("code_versions", []) if v != here]
+        if theirs:
+            commit = theirs[-1].removesuffix("+dirty")
+            raise RunDirectoryError(
+                f"{run} was started by code version {theirs[-1]}, this checkout is {here}: continue it "
+                f"from a checkout of that version (git worktree add DIR {commit[:12]}), or pass "
+                "--mixed-versions to continue it here (claims.md then lists both)"
+            )
 
 
 def _remove_stale(out: Path, names: set[str], written: set[str]) -> None:
@@ -320,6 +350,11 @@ def main(argv: list[str] | None = None) -> None:
         help="output directory (default results/reproduction; --quick: outputs/reproduce_quick)",
     )
     parser.add_argument(
+        "--mixed-versions",
+        action="store_true",
+        help="continue runs that another code version started (by default that stops the command)",
+    )
+    parser.add_argument(
         "--report",
         action="store_true",
         help="run nothing: collect the finished runs, draw their figures and write claims.md",
@@ -346,4 +381,7 @@ def main(argv: list[str] | None = None) -> None:
         run_command("reproduce", lambda: report(out, finished_only=True))
         return
     command = "python scripts/reproduce.py " + shlex.join(argv if argv is not None else sys.argv[1:])
-    run_command("reproduce", lambda: reproduce(out, trials, args.jobs, overrides, per, args.figure, command.strip()))
+    run_command(
+        "reproduce",
+        lambda: reproduce(out, trials, args.jobs, overrides, per, args.figure, command.strip(), args.mixed_versions),
+    )
