@@ -266,10 +266,9 @@ def _check_versions(runs: list[Path]) -> None:
     here = code_version()
     for run in runs:
         status = run / STATUS_JSON
-        if not status.exists() or run_finished(run):
-            continue
-        theirs = [v for v in json.loads(status.read_text()).get("code_versions", []) if v != here]
-        if theirs:
+        info = json.loads(status.read_text()) if status.exists() else {"finished": True}
+        theirs = [v for v in info.get("code_versions", []) if v != here]
+        if theirs and not info.get("finished", False):
             commit = theirs[-1].removesuffix("+dirty")
             raise RunDirectoryError(
                 f"{run} was started by code version {theirs[-1]}, this checkout is {here}: continue it "
