@@ -11,7 +11,7 @@ python scripts/bench.py fleet      # +experiment=fleet, N = 1 ... 32 members: wa
 Each n of ``moments`` runs in a fresh process, so the peak memory it prints belongs to that n alone
 (the resident set of the process, libraries included; the imports alone are printed first), and
 each n runs twice by default: with the heap setting the entry points use
-(:func:`fleet_rl._malloc.keep_freed_memory`) and with glibc's default (``--allocator``). With the
+(:func:`fleet_rl.memory.keep_freed_memory`) and with glibc's default (``--allocator``). With the
 first allocator it also times the rollout through ``torch.compile`` (``rollout(compile=True)``,
 what ``optim.compile=true`` runs), after the compilation, whose time it prints.
 """
@@ -19,6 +19,7 @@ what ``optim.compile=true`` runs), after the compilation, whose time it prints.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 
@@ -29,7 +30,7 @@ from fleet_rl.models.simulate import sample_icm
 
 
 def bench_fit(args) -> None:
-    from fleet_rl._malloc import keep_freed_memory
+    from fleet_rl.memory import keep_freed_memory
 
     keep_freed_memory()
     torch.set_num_threads(args.threads)
@@ -103,8 +104,8 @@ def _torchrl_step(n: int, repeats: int):
         },
         batch_size=[],
     )
-    terms = prepare(model.predictive_terms(0, sparse=False))
-    terms.terms.noise_var = sn2  # TorchRL adds the noise variance to the predicted covariance
+    # TorchRL adds the noise variance to the predicted covariance
+    terms = prepare(dataclasses.replace(model.predictive_terms(0, sparse=False), noise_var=sn2))
 
     def ours():
         dm, ds, v = moment_match(terms, mt[None], st[None], observation_noise=True)
@@ -145,11 +146,11 @@ def _synthetic_gp(agents: int, n: int, inputs: int, outputs: int) -> DependentGP
 def _moments_at(n: int, threads: int, horizon: int, repeats: int, allocator: str, compiled: bool) -> list[str]:
     """Time moment matching and a rollout's forward+backward at ``n`` training points (one process).
 
-    ``allocator="keep"`` applies :func:`fleet_rl._malloc.keep_freed_memory` first, as the entry
+    ``allocator="keep"`` applies :func:`fleet_rl.memory.keep_freed_memory` first, as the entry
     points do; ``"default"`` leaves glibc's defaults. ``compiled`` also times the rollout with
     ``compile=True`` (:func:`fleet_rl.pilco.rollout.compiled_advance`), after its compilation.
     """
-    from fleet_rl._malloc import keep_freed_memory
+    from fleet_rl.memory import keep_freed_memory
     from fleet_rl.models.moments import moment_match, prepare
     from fleet_rl.pilco.policy import RBFPolicy
     from fleet_rl.pilco.rollout import TaskSpec, rollout
@@ -196,9 +197,12 @@ def _moments_at(n: int, threads: int, horizon: int, repeats: int, allocator: str
 
 def bench_public(args) -> None:
     """The public one-call path: ``DependentGP.predict_moments`` (2 agents, ``n`` samples, 4 outputs,
-    5 inputs; its prepared terms kept between calls, as they are) against the same call with the terms
-    rebuilt every time, and against TorchRL's ``GPWorldModel.uncertain_forward`` on ``n`` samples of
-    the same sizes, in the same process. Best of ``repeats`` calls each, one Gaussian input."""
+    5 inputs; its prepared terms kept between calls, as they are) against the same moments with the
+    terms rebuilt every time (``predictive_terms`` and ``moment_match``), and against TorchRL's
+    ``GPWorldModel.uncertain_forward`` on ``n`` samples of the same sizes, in the same process. Best
+    of ``repeats`` calls each, one Gaussian input."""
+    from fleet_rl.models.moments import moment_match
+
     torch.set_num_threads(args.threads)
     g = torch.Generator().manual_seed(0)
     for n in args.n:
@@ -207,9 +211,8 @@ def bench_public(args) -> None:
         s = a @ a.T + 0.05 * torch.eye(5, dtype=torch.float64)
         m = 0.1 * torch.randn(5, generator=g, dtype=torch.float64)
 
-        def rebuilt(model=model, m=m, s=s):
-            model.__dict__.pop("_prepared", None)
-            return model.predict_moments(m, s, agent=0)
+        def rebuilt(model=model, m=m, s=s):  # what predict_moments does without its kept terms
+            return moment_match(model.predictive_terms(0, sparse=False), m[None], s[None])
 
         def call(model=model, m=m, s=s):
             return model.predict_moments(m, s, agent=0)
@@ -217,8 +220,10 @@ def bench_public(args) -> None:
         with torch.no_grad():
             kept = _timed(call, args.repeats)
             fresh = _timed(rebuilt, args.repeats)
-        model.__dict__.pop("_prepared", None)
-        graph = _timed(call, args.repeats)  # autograd on: the moments' graph to the hyperparameters
+        # autograd on, in a model of its own whose kept terms therefore carry the graph to the
+        # hyperparameters
+        fresh_model = _synthetic_gp(2, n, 5, 4)
+        graph = _timed(lambda m=m, s=s, model=fresh_model: model.predict_moments(m, s, agent=0), args.repeats)
         peer = _torchrl_step(n, args.repeats)
         line = (
             f"  n={n}: predict_moments under no_grad {kept * 1e3:.3f} ms per call (terms rebuilt every call: "
@@ -279,18 +284,20 @@ def bench_device(args) -> None:
     time per round includes moving the terms to the device and the values and gradients back.
     Also prints the largest relative difference of a value between the two devices.
     """
-    from fleet_rl._checks import rollout_device
-    from fleet_rl._malloc import keep_freed_memory
+    from fleet_rl.memory import keep_freed_memory
     from fleet_rl.pilco.lockstep import Request, evaluate_returns, lockstep_map
     from fleet_rl.pilco.policy import RBFPolicy
     from fleet_rl.pilco.rollout import TaskSpec
 
     try:
-        device = rollout_device(args.device, "--device")
-    except ValueError as err:
-        raise SystemExit(f"bench.py device: {err}") from None
-    if device is None:
-        raise SystemExit("bench.py device: --device must name a device other than the CPU")
+        device = torch.device(args.device)
+    except RuntimeError:
+        raise SystemExit(f"bench.py device: --device must be 'cuda' or 'cuda:<index>', got {args.device!r}") from None
+    if device.type != "cuda":
+        raise SystemExit("bench.py device: --device must name a CUDA device ('cuda' or 'cuda:<index>')")
+    if not torch.cuda.is_available():
+        raise SystemExit("bench.py device: torch sees no CUDA device (torch.cuda.is_available() is False)")
+    device = str(device)
     keep_freed_memory()
     torch.set_num_threads(args.threads)
     spec = TaskSpec.pendulum()
@@ -326,9 +333,8 @@ def bench_batch(args) -> None:
     lockstep trials batch them: :func:`~fleet_rl.models.moments.stack_terms`,
     :class:`~fleet_rl.pilco.policy.PolicyBatch`). Ends with the process's peak resident memory.
     """
-    import fleet_rl.models.moments as mm
-    from fleet_rl._malloc import keep_freed_memory
-    from fleet_rl.models.moments import prepare, stack_terms
+    from fleet_rl.memory import keep_freed_memory
+    from fleet_rl.models.moments import Q_CHUNK_ELEMENTS, prepare, q_block_elements, stack_terms
     from fleet_rl.pilco.policy import PolicyBatch, RBFPolicy
     from fleet_rl.pilco.rollout import TaskSpec, rollout
 
@@ -362,16 +368,12 @@ def bench_batch(args) -> None:
             r.sum().backward()
 
         # each Q block bound in turn, round after round (this machine's speed drifts): best per bound
-        bounds = args.q_chunk or [mm.Q_CHUNK_ELEMENTS]
-        default, best = mm.Q_CHUNK_ELEMENTS, {}
-        try:
-            for _ in range(args.repeats if len(bounds) > 1 else 1):
-                for q in bounds:
-                    mm.Q_CHUNK_ELEMENTS = q
+        bounds, best = args.q_chunk or [Q_CHUNK_ELEMENTS], {}
+        for _ in range(args.repeats if len(bounds) > 1 else 1):
+            for q in bounds:
+                with q_block_elements(q):
                     t = _timed(problems_fwd_bwd, 1 if len(bounds) > 1 else args.repeats) / args.batch
-                    best[q] = min(best.get(q, float("inf")), t)
-        finally:
-            mm.Q_CHUNK_ELEMENTS = default
+                best[q] = min(best.get(q, float("inf")), t)
         per_problem = best[bounds[0]]
         print(
             f"  n={n:4d}: B=1 {per[1] * 1e3:7.1f} ms per rollout; B={args.batch} {per[args.batch] * 1e3:7.1f} ms "
@@ -587,7 +589,7 @@ def main(argv=None) -> None:
         type=int,
         nargs="+",
         default=None,
-        help="bounds on Q's block size (moments.Q_CHUNK_ELEMENTS) to time the problems with, interleaved",
+        help="bounds on Q's block size (moments.q_block_elements) to time the problems with, interleaved",
     )
     p.set_defaults(func=bench_batch)
     p = sub.add_parser("device", help="lockstep rollouts on the CPU against a GPU (device=cuda)")

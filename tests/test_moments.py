@@ -122,7 +122,7 @@ def _contract_with_grads(args, k_inv):
     return [bqb, tr] + [x.grad for x in leaves]
 
 
-def test_pair_contraction_chunked_equals_whole(monkeypatch):
+def test_pair_contraction_chunked_equals_whole():
     """Forming Q a pair at a time (large n) gives the same values and gradients as all at once."""
     import fleet_rl.models.moments as mm
 
@@ -130,10 +130,24 @@ def test_pair_contraction_chunked_equals_whole(monkeypatch):
     args, k_inv = _pair_contraction_inputs(1, b, p, n, d=3, e=3)
 
     whole = _contract_with_grads(args, k_inv)
-    monkeypatch.setattr(mm, "Q_CHUNK_ELEMENTS", 2 * n * n)  # per problem, blocks of two pairs, one mixed
-    assert mm._pair_chunks(b, p, n) == [(i, i + 1, s, s + 2) for i in range(b) for s in (0, 2, 4)]
-    for x, y in zip(whole, _contract_with_grads(args, k_inv), strict=True):
+    default = mm.Q_CHUNK_ELEMENTS
+    with mm.q_block_elements(2 * n * n):  # per problem, blocks of two pairs, one mixed
+        assert mm._pair_chunks(b, p, n) == [(i, i + 1, s, s + 2) for i in range(b) for s in (0, 2, 4)]
+        blocked = _contract_with_grads(args, k_inv)
+    assert mm.Q_CHUNK_ELEMENTS == default
+    for x, y in zip(whole, blocked, strict=True):
         assert torch.equal(x, y)  # per-matrix products: the blocks change no bits
+
+
+@pytest.mark.parametrize("bad", [0, -5, 2.5, True, "100"])
+def test_q_block_elements_rejects_what_is_not_a_positive_integer(bad):
+    import fleet_rl.models.moments as mm
+
+    default = mm.Q_CHUNK_ELEMENTS
+    with pytest.raises(ValueError, match="q_block_elements needs a positive integer"):
+        with mm.q_block_elements(bad):
+            pass
+    assert mm.Q_CHUNK_ELEMENTS == default
 
 
 def test_pair_contraction_blocks_of_problems_equal_all_at_once(monkeypatch):

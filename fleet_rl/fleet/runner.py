@@ -29,7 +29,6 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from fleet_rl._checks import rollout_device
-from fleet_rl._malloc import keep_freed_memory
 from fleet_rl.errors import ConfigError, RunDirectoryError
 from fleet_rl.fleet.agents import FleetEnv
 from fleet_rl.fleet.checkpoint import (
@@ -47,6 +46,7 @@ from fleet_rl.fleet.pretrain import fleet_samples
 from fleet_rl.fleet.provenance import code_version
 from fleet_rl.fleet.results import EPISODES_CSV, MEMBERS_CSV, write_csv, write_results
 from fleet_rl.fleet.trial import Seeding, Trial, TrialSetup
+from fleet_rl.memory import keep_freed_memory
 from fleet_rl.pilco.lockstep import lockstep_map
 from fleet_rl.pilco.rollout import check_compiler
 

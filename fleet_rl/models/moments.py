@@ -27,6 +27,8 @@ References:
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import torch
@@ -36,7 +38,9 @@ from fleet_rl.errors import NumericalError
 __all__ = [
     "PredictiveTerms",
     "moment_match",
+    "prepare",
     "stack_terms",
+    "q_block_elements",
     "MomentMatchingError",
 ]
 
@@ -115,11 +119,33 @@ def _second_of_pairs(x: torch.Tensor, pb: torch.Tensor) -> torch.Tensor:
 
 # Q is formed in blocks of (problems, output pairs) of at most this many elements (at least one
 # matrix), so that a block stays in the CPU's cache while it is read four times; Q is never kept
-# for the backward pass, so this also bounds the memory
-# (``scripts/bench.py batch --q-chunk 200000 2000000`` times the rollouts with either bound)
+# for the backward pass, so this also bounds the memory. Change it with q_block_elements
+# (``scripts/bench.py batch --q-chunk 200000 2000000`` times the rollouts with either bound).
 Q_CHUNK_ELEMENTS = 200_000
 # under torch.compile: the bound per problem of a pair-halving schedule (see _pair_chunks)
 Q_COMPILED_CHUNK_ELEMENTS = 2_000_000
+
+
+@contextmanager
+def q_block_elements(elements: int) -> Iterator[None]:
+    """Within the ``with`` block, form the ``[pairs, n, n]`` matrices ``Q`` in blocks of at most
+    ``elements`` entries (at least one ``[n, n]`` matrix) in eager rollouts.
+
+    The block size changes speed and memory only, never a bit of the results: every block's
+    products are per-matrix BLAS calls. The default (200,000 float64 entries, 1.6 MB) suits a CPU
+    cache; a GPU may want larger blocks. Not thread-safe: it sets a module-wide bound.
+
+    Raises:
+        ValueError: ``elements`` is not a positive integer.
+    """
+    global Q_CHUNK_ELEMENTS
+    if isinstance(elements, bool) or not isinstance(elements, int) or elements < 1:
+        raise ValueError(f"q_block_elements needs a positive integer, got {elements!r}")
+    before, Q_CHUNK_ELEMENTS = Q_CHUNK_ELEMENTS, elements
+    try:
+        yield
+    finally:
+        Q_CHUNK_ELEMENTS = before
 
 
 def _pair_chunks(b: int, p: int, n: int) -> list[tuple[int, int, int, int]]:
@@ -414,7 +440,18 @@ def mark_batch_dynamic(prep: _Prepared) -> None:
 
 
 def prepare(terms: PredictiveTerms) -> _Prepared:
-    """Precompute what :func:`moment_match` needs from ``terms`` (once per rollout)."""
+    """Precompute what :func:`moment_match` needs from ``terms``, for many calls on the same terms.
+
+    :func:`moment_match` accepts the result in place of ``terms`` and then skips this work; a
+    rollout prepares its GP's and its policy's terms once for all its steps. Gradients flow
+    through the prepared tensors back to ``terms``.
+
+    Args:
+        terms: :class:`PredictiveTerms`, unbatched or with a leading problem dimension ``B``.
+
+    Returns:
+        The prepared terms (an opaque object; already-prepared terms are returned as they are).
+    """
     if isinstance(terms, _Prepared):
         return terms
     terms = _batched(terms)

@@ -4,7 +4,7 @@ import sys
 
 import pytest
 
-CODE = "from fleet_rl._malloc import keep_freed_memory as k; print(k(), k())"
+CODE = "from fleet_rl.memory import keep_freed_memory as k; print(k(), k())"
 
 
 def _run(**env):

@@ -7,17 +7,17 @@ that much free memory at the top of the heap, so the next allocation reuses page
 mapped. Values are unchanged: only where the memory comes from differs. PyTorch's
 performance-tuning guide suggests a caching allocator (jemalloc, tcmalloc) on CPU for the same
 reason; this is the simplest form of it, with glibc's own ``mallopt``. ``scripts/bench.py moments``
-reports both settings. In two runs the peak memory at ``n = 1600`` stayed under 1 GB with it (976
-and 721 MB; 980 and 1421 MB without); the speed difference was within the machine's noise.
+reports the peak memory and speed with and without it (``docs/benchmarks.md``).
 
 Lockstep runs many problem threads in one process, and glibc gives threads heaps (arenas) of
 their own, up to eight per core, each keeping its own top pad and its own fragments: a lockstep
-sweep of 80 problems grew to 15 GB that way. So the same call also caps the arenas at
+run of 80 problems can grow by many GB that way. So the same call also caps the arenas at
 :data:`ARENA_MAX` (as ``MALLOC_ARENA_MAX`` does; one set in the environment is left alone). The
 problem threads mostly wait for each other, so sharing a heap costs them little.
 
-It is called by the entry points (the experiment runner, the benchmark);
-importing the package changes nothing. ``FLEET_RL_MALLOC=default`` in the environment turns it off.
+The entry points (the experiment runner, the benchmarks) call it; importing the package changes
+nothing, so a library user opts in by calling :func:`keep_freed_memory` once.
+``FLEET_RL_MALLOC=default`` in the environment turns it off.
 """
 
 from __future__ import annotations
