@@ -367,7 +367,7 @@ def bench_batch(args) -> None:
             r, _, _ = rollout(policies, gps, spec, args.horizon)
             r.sum().backward()
 
-        # each Q block bound in turn, round after round (this machine's speed drifts): best per bound
+        # each Q block bound in turn, round after round (a machine's speed can drift): best per bound
         bounds, best = args.q_chunk or [Q_CHUNK_ELEMENTS], {}
         for _ in range(args.repeats if len(bounds) > 1 else 1):
             for q in bounds:
@@ -389,8 +389,8 @@ def bench_batch(args) -> None:
     print(f"  peak resident memory of the process: {_peak_rss_mb():.0f} MB")
 
 
-# target-only PILCO in pilco-matlab's scenarios: the pendulum as it was run against
-# pilco-matlab (pseudo-input policy of 20 bases, L-BFGS, 75 iterations, 3 restarts), the cart-pole
+# target-only PILCO in pilco-matlab's scenarios: the pendulum in the settings of the comparison
+# with pilco-matlab (pseudo-input policy of 20 bases, L-BFGS, 75 iterations, 3 restarts), the cart-pole
 # as the cart-pole experiments run it (fleet_rl/conf/scenario/cartpole.yaml)
 _TRIAL_PRESETS = {
     "pendulum": [

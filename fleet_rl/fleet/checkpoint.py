@@ -40,7 +40,7 @@ __all__ = [
 ]
 
 CHECKPOINT = "checkpoint.pt"
-FORMAT = 3  # the trials of a lockstep run (``trials=K``), each with its own RNGs, and the code versions
+FORMAT = 3  # layout version of the checkpoint: a file of another version stops the run with one line
 _FIELDS = ("states", "actions", "rewards")
 
 # keys that do not change the results (how long to run, how to show progress, where the cache is)
@@ -157,9 +157,8 @@ def load_samples(run_dir: str | Path) -> list[dict]:
         ``seed``,
         ``mass_b`` (the swept pole mass of a ``correlation_sweep`` trial, else ``None``) and
         ``episodes``, the learners' episodes by agent, episode 0 the random one:
-        ``{agent: [Episode(states [H + 1, S], actions [H, U], rewards [H]), ...]}``. Trials that
-        finished before the checkpoints kept samples are missing (the committed Figure 1-3
-        sweeps give ``[]``; a sweep continued with newer code, only its later trials).
+        ``{agent: [Episode(states [H + 1, S], actions [H, U], rewards [H]), ...]}``. Trials whose
+        checkpoint holds no samples are left out.
 
     Raises:
         RunDirectoryError: ``run_dir`` holds no checkpoint.

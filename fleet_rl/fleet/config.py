@@ -135,8 +135,8 @@ class OptimConfig:
     restarts: int = 3  # fresh policies tried when a search ends on the plateau or its start cannot be rolled out
     plateau: float = 0.01  # the expected return below which a search counts as stuck
     unit_steps: bool = False  # L-BFGS line searches start at the full step after the first
-    # torch.compile the rollout steps: 1.4-2.5x faster per step, 30-90 s to compile, equal to eager to rounding;
-    # opt-in: on a whole trial its compile time is not repaid (docs/benchmarks.md, "Lockstep trials")
+    # torch.compile the rollout steps: faster per step after a one-off compile, equal to eager to rounding;
+    # opt-in: on a whole trial its compile time is not repaid (docs/benchmarks.md, "Lockstep trials, measured")
     compile: bool = False
 
 

@@ -10,7 +10,7 @@ seeds each) and writes
   total return over the learned episodes) over trials;
 * ``fleet_returns.png`` (fleet-mean return per episode, 95% CIs) and ``fleet_correlation.png``
   (the ``dependent`` strategy's learned ``[N, N]`` C at the last episode, mean over trials);
-* ``fleet_claims.md``: the issue's targets, each measured and given a verdict by a stated rule:
+* ``fleet_claims.md``: the fleet experiment's targets, each measured and given a verdict by a stated rule:
 
   1. *sharing helps*: ``dependent``'s fleet-mean area under the return curve is higher than
      ``independent``'s with a two-sided paired t-test over trials, p < 0.05;

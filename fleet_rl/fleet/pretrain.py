@@ -9,7 +9,7 @@ exclusive ``flock`` on its ``.lock`` file, a run takes the entries no other run 
 waits for the others' only when nothing else is left (a lock dies with its process, so a killed
 run's entry is taken over, and continued from its last finished episode). ``flock`` coordinates
 processes on one machine; on a cluster whose nodes share the cache over NFS it may not, and runs
-then compute the same entry twice (identical files), as before.
+then compute the same entry twice (identical files).
 """
 
 from __future__ import annotations

@@ -206,8 +206,8 @@ class _PairContraction(torch.autograd.Function):
     @staticmethod
     def _q(u, v, a, bm):
         # one matrix product gives the whole exponent: [2A, u, 1] [B, 1, v]^T = 2 A B^T + u 1^T + 1 v^T
-        # (the right factor is built already transposed: MKL's product with a contiguous [D + 2, n]
-        # factor took half the time of the transposed view, with identical bits)
+        # (the right factor is built already transposed: MKL is faster with a contiguous [D + 2, n]
+        # factor than with the transposed view, and gives identical bits)
         one = torch.ones_like(u).unsqueeze(-1)
         left = torch.cat([2.0 * a, u.unsqueeze(-1), one], -1)
         right_t = torch.cat([bm.mT, one.mT, v.unsqueeze(-2)], -2)  # [B, P, D + 2, n]
@@ -283,7 +283,7 @@ def _sum_to(g: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
 def _matvec(q: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     """``q @ w`` for ``q [B, P, n, n]``, ``w [B', P, n]``: ``[B, P, n]``, one BLAS ``gemv`` per matrix.
 
-    (A batched ``bmm`` with one column took about 1.5x as long in a CPU micro-benchmark at n = 400-560.)
+    (On a CPU this is faster than a batched ``bmm`` with one column.)
     Under :func:`torch.compile` it is the plain product, which inductor schedules itself.
     """
     if torch.compiler.is_compiling():
@@ -300,8 +300,8 @@ def _matvec(q: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
 def _dots(q: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
     """``sum(q ∘ k)`` over the last two dims for ``q [B, P, n, n]``, ``k [B', P, n, n]``: ``[B, P]``.
 
-    One BLAS ``dot`` per matrix, with no ``[n, n]`` temporary (a one-element ``bmm`` took about 3x as
-    long in a CPU micro-benchmark at n = 400-560). Under :func:`torch.compile` it is the plain
+    One BLAS ``dot`` per matrix, with no ``[n, n]`` temporary (on a CPU this is faster than a
+    one-element ``bmm``). Under :func:`torch.compile` it is the plain
     product and sum, which inductor fuses into one pass without the temporary.
     """
     if torch.compiler.is_compiling():

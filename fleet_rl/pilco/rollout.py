@@ -349,13 +349,13 @@ def rollout(
             parameters require them) through :func:`compiled_advance` (:func:`torch.compile`):
             the same formulas with the step's few hundred small operations fused into a few
             kernels, forward and backward. The batch size is a dynamic size of the one compiled
-            graph, and a single problem runs as the first of two copies, so
-            that, as eagerly, a problem gets the same bits in any batch and alone. The first such
-            call in a process compiles (about
-            30-90 s); the results agree with the eager step to rounding, not bit for bit: about
-            1e-15 relative for a well-conditioned GP, but where the prior variance cancels against
-            the trace term (a fitted pendulum GP with ``σ_f² ≈ 1.7e3``) both carry about 1e-7
-            relative rounding error in ``Σ_Δ`` and differ at that level. Rollouts without autograd stay eager.
+            graph, and a single problem runs as the first of two copies, so that, as eagerly, a
+            problem gets the same bits in any batch and alone. The first such call in a process
+            compiles (tens of seconds; ``docs/benchmarks.md``). The results agree with the eager
+            step to rounding, not bit for bit: about 1e-15 relative for a well-conditioned GP, but
+            where the prior variance cancels against the trace term (e.g. a fitted GP with a signal
+            variance of order 1e3) both carry about 1e-7 relative rounding error in ``Σ_Δ`` and
+            differ at that level. Rollouts without autograd stay eager.
 
     Returns:
         ``(rewards [B, H], means [B, H + 1, S], covs [B, H + 1, S, S])``; ``rewards[:, t]`` is

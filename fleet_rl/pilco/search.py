@@ -88,8 +88,8 @@ def optimise_policy(
             sooner.
 
     ``compile=True`` evaluates the rollouts with :func:`torch.compile` d steps (the rollout's
-    ``compile``): the same formulas at a fraction of the cost per step, after 30-90 s of
-    compilation per process. The rollouts agree with the eager ones to rounding (see
+    ``compile``): the same formulas at a fraction of the cost per step, after a one-off
+    compilation per process (``docs/benchmarks.md``). The rollouts agree with the eager ones to rounding (see
     :func:`~fleet_rl.pilco.rollout.rollout`), which the search amplifies: from a plateau of the
     saturating reward the two can end in different optima.
 
@@ -223,8 +223,8 @@ def optimise_with_restarts(
     first evaluation: e.g. the previous episode's policy drives the state where the new GP's moments
     are not a valid Gaussian) counts as one more stuck search: the fresh policies take over, and the
     error is raised, with the number of policies tried, only when every one of them fails so.
-    With ``restarts=0`` it is raised at once. Searches that succeed draw nothing extra, so runs that
-    never meet such a start are unchanged.
+    With ``restarts=0`` it is raised at once. The fallback draws random numbers only when a
+    start fails, so runs that never meet such a start are as without it.
 
     Args:
         new_policy: builds a freshly initialised policy (it draws from the caller's seeded generator).
