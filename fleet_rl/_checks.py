@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import math
+import operator
 from enum import Enum
 
+import numpy as np
 import torch
 
 
@@ -32,12 +34,47 @@ def gaussian_input(mean: torch.Tensor, cov: torch.Tensor, name: str = "cov") -> 
         raise ValueError(f"{name} must be positive semi-definite (smallest eigenvalue {low.min().item():.2e} relative)")
 
 
+def brief(value) -> str:
+    """A one-line description of ``value`` for an error message: its ``repr`` when that is one short
+    line, else its type (and a tensor's shape and dtype)."""
+    text = repr(value)
+    if "\n" not in text and len(text) <= 60:
+        return text
+    shape = getattr(value, "shape", None)
+    if shape is not None:
+        return f"a {type(value).__name__} of shape {tuple(shape)} and dtype {getattr(value, 'dtype', '?')}"
+    return f"a {type(value).__name__}"
+
+
+def _real(value, name: str, what: str) -> float:
+    """``value`` as a float; booleans, strings and ``None`` are refused, not converted."""
+    if value is None or isinstance(value, bool | str):
+        raise ValueError(f"{name} must be {what}, got {value!r}")
+    try:
+        return float(value)
+    except (TypeError, ValueError, RuntimeError):
+        raise ValueError(f"{name} must be {what}, got {value!r}") from None
+
+
+def check_gaussian_batch(mean: torch.Tensor, cov: torch.Tensor, d: int) -> None:
+    """Raise unless ``mean`` is ``[B, d]`` and ``cov`` ``[B, d, d]`` with ``B >= 1``, and they pass
+    :func:`gaussian_input`."""
+    if (
+        mean.dim() != 2
+        or cov.dim() != 3
+        or mean.shape[1] != d
+        or cov.shape[1:] != (d, d)
+        or cov.shape[0] != mean.shape[0]
+    ):
+        raise ValueError(f"mean must be [B, {d}] and cov [B, {d}, {d}], got {tuple(mean.shape)}, {tuple(cov.shape)}")
+    if mean.shape[0] == 0:
+        raise ValueError("mean and cov hold no input distribution (B = 0)")
+    gaussian_input(mean, cov)
+
+
 def positive(value, name: str) -> float:
     """Return ``value`` as a float, raising unless it is finite and > 0."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a positive number, got {value!r}") from None
+    v = _real(value, name, "a positive finite number")
     if not math.isfinite(v) or v <= 0:
         raise ValueError(f"{name} must be a positive finite number, got {value!r}")
     return v
@@ -45,13 +82,40 @@ def positive(value, name: str) -> float:
 
 def non_negative(value, name: str) -> float:
     """Return ``value`` as a float, raising unless it is finite and >= 0."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a non-negative number, got {value!r}") from None
+    v = _real(value, name, "a non-negative finite number")
     if not math.isfinite(v) or v < 0:
         raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
     return v
+
+
+def finite_nonzero(value, name: str) -> float:
+    """Return ``value`` as a float, raising unless it is finite and != 0."""
+    v = _real(value, name, "a non-zero finite number")
+    if not math.isfinite(v) or v == 0:
+        raise ValueError(f"{name} must be a non-zero finite number, got {value!r}")
+    return v
+
+
+def integer(value, name: str, minimum: int | None = None) -> int:
+    """Return ``value`` as an int (a Python, NumPy or one-element integer tensor value), raising for
+    booleans, floats, strings, and values below ``minimum``."""
+    what = "an integer" if minimum is None else f"an integer >= {minimum}"
+    if isinstance(value, bool):
+        raise ValueError(f"{name} must be {what}, got {value!r}")
+    try:
+        v = operator.index(value)
+    except TypeError:
+        raise ValueError(f"{name} must be {what}, got {value!r}") from None
+    if minimum is not None and v < minimum:
+        raise ValueError(f"{name} must be {what}, got {value!r}")
+    return v
+
+
+def flag(value, name: str) -> bool:
+    """Return ``value`` if it is a boolean (Python or NumPy), raising for anything else."""
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    raise ValueError(f"{name} must be True or False, got {value!r}")
 
 
 def one_of(value, options: type[Enum], name: str) -> str:
@@ -61,17 +125,6 @@ def one_of(value, options: type[Enum], name: str) -> str:
         return options(getattr(value, "value", value)).value
     except ValueError:
         raise ValueError(f"{name} must be one of {[o.value for o in options]}, got {value!r}") from None
-
-
-def finite_nonzero(value, name: str) -> float:
-    """Return ``value`` as a float, raising unless it is finite and != 0."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a non-zero number, got {value!r}") from None
-    if not math.isfinite(v) or v == 0:
-        raise ValueError(f"{name} must be a non-zero finite number, got {value!r}")
-    return v
 
 
 REJECTED_LOSS = 1e6  # loss reported for an L-BFGS trial point where the objective is not defined

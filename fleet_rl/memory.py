@@ -41,8 +41,13 @@ def keep_freed_memory(top_pad: int = TOP_PAD_BYTES) -> bool:
     :data:`ARENA_MAX` heaps (once per process).
 
     Returns whether the setting took effect (``False`` off Linux/glibc, or when
-    ``FLEET_RL_MALLOC=default``).
+    ``FLEET_RL_MALLOC=default``). Only the first call of a process applies its ``top_pad``.
+
+    Raises:
+        ValueError: ``top_pad`` is not an ``int`` in ``[0, 2**31)`` (glibc takes a C ``int``).
     """
+    if isinstance(top_pad, bool) or not isinstance(top_pad, int) or not 0 <= top_pad < 2**31:
+        raise ValueError(f"top_pad must be an int in [0, 2**31) bytes, got {top_pad!r}")
     global _done
     if _done is not None:
         return _done

@@ -342,7 +342,7 @@ def test_finished_run_is_skipped(runs):
         ("bad_horizon", "horizon must be an integer >= 1, got 0"),
         ("bad_key", "'horizn'"),
         ("bad_type", "'seven'"),
-        ("bad_lengthscale", "policy.trig_lengthscale must be > 0, got 0"),
+        ("bad_lengthscale", "policy.trig_lengthscale must be a positive finite number, got 0"),
         ("bad_method", "'bfgs'"),
         ("bad_trials_zero", "trials must be an integer >= 1, got 0"),
         ("bad_trials_negative", "trials must be an integer >= 1, got -1"),

@@ -11,11 +11,14 @@ References:
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from enum import Enum
 from pathlib import Path
 
 import gymnasium as gym
 from omegaconf import OmegaConf
+
+from fleet_rl._checks import integer
 
 __all__ = [
     "EnvName",
@@ -65,6 +68,17 @@ def make_fleet(env_id_or_short_name: str, agents: list[dict], **common) -> list[
 
     Returns:
         ``A`` environments, in the order of ``agents``.
+
+    Raises:
+        ValueError: ``agents`` is empty or not a list of dicts (and the environments' own errors
+            for bad parameters).
     """
+    if isinstance(agents, Mapping | str) or not isinstance(agents, Sequence) or not agents:
+        raise ValueError(f"agents must be a non-empty list of dicts (one per agent), got {agents!r}")
+    if not all(isinstance(a, Mapping) for a in agents):
+        raise ValueError(f"agents must be a non-empty list of dicts (one per agent), got {agents!r}")
+    steps = common.get("max_episode_steps")
+    if steps is not None:
+        common["max_episode_steps"] = integer(steps, "max_episode_steps", minimum=1)
     env_id = ENV_IDS.get(env_id_or_short_name, env_id_or_short_name)
     return [gym.make(env_id, **{**common, **agent}) for agent in agents]

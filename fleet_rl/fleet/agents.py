@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import gymnasium as gym
 
+from fleet_rl._checks import integer
 from fleet_rl.envs.fleet import ENV_IDS, make_fleet
 from fleet_rl.errors import ConfigError
 from fleet_rl.pilco.rollout import TaskSpec
@@ -58,7 +59,10 @@ def make_fleet_env(name, agents, common=None, max_episode_steps: int | None = No
         raise ConfigError(f"env.name must be one of {sorted(ENV_IDS)}, got {name!r}")
     common = dict(common or {})
     if max_episode_steps is not None:
-        common["max_episode_steps"] = int(max_episode_steps)
+        try:
+            common["max_episode_steps"] = integer(max_episode_steps, "max_episode_steps", minimum=1)
+        except ValueError as err:
+            raise ConfigError(str(err)) from None
     params = [{**{k: v for k, v in common.items() if k != "max_episode_steps"}, **dict(a)} for a in agents]
     if not params:
         raise ConfigError("env.agents must list at least one agent")

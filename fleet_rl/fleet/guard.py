@@ -27,6 +27,7 @@ import math
 
 import torch
 
+from fleet_rl._checks import as_float64
 from fleet_rl.pilco.loop import Episode, transitions
 from fleet_rl.pilco.rollout import TaskSpec
 
@@ -52,8 +53,17 @@ def holdout_split(episodes: list[Episode], spec: TaskSpec) -> tuple[tuple[torch.
 
 def heldout_log_likelihood(model, agent: int, x: torch.Tensor, y: torch.Tensor) -> float:
     """Mean over the rows of ``x [h, D]`` of the log predictive density of ``y [h, E]`` (summed
-    over outputs) under ``model``'s process of ``agent`` (model order), observation noise included."""
+    over outputs) under ``model``'s process of ``agent`` (model order), observation noise included.
+
+    Raises:
+        ValueError: ``x`` holds no rows, or ``y`` is not a finite ``[h, E]``.
+    """
+    y = as_float64(y, "y", ndim=2)
+    if len(x) == 0:
+        raise ValueError("heldout_log_likelihood needs at least one held-out row")
     mean, var = model.predict(x, agent, observation_noise=True)
+    if y.shape != mean.shape:
+        raise ValueError(f"y must be {list(mean.shape)} (a row per row of x, a column per output), got {list(y.shape)}")
     var = var.clamp_min(torch.finfo(var.dtype).tiny)
     log_density = -0.5 * ((y - mean) ** 2 / var + var.log() + math.log(2 * math.pi))
     return float(log_density.sum(-1).mean())

@@ -90,6 +90,12 @@ def _need_int(value, name: str, minimum: int) -> int:
     return value
 
 
+def _need_positive(value, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not (math.isfinite(value) and value > 0):
+        raise ConfigError(f"{name} must be a positive finite number, got {value!r}")
+    return value
+
+
 def _make_fleet(cfg: DictConfig, agents: list[dict], steps: int) -> FleetEnv:
     return instantiate(cfg.env, _partial_=True, _convert_="all")(agents=agents, max_episode_steps=steps)
 
@@ -148,10 +154,8 @@ def build_plan(cfg: DictConfig) -> ExperimentPlan:
     _need_int(cfg.threads, "threads", 0)
     if cfg.stop_after_episode is not None:
         _need_int(cfg.stop_after_episode, "stop_after_episode", 0)
-    if not cfg.optim.lr > 0:
-        raise ConfigError(f"optim.lr must be > 0, got {cfg.optim.lr}")
-    if not cfg.policy.trig_lengthscale > 0:
-        raise ConfigError(f"policy.trig_lengthscale must be > 0, got {cfg.policy.trig_lengthscale}")
+    _need_positive(cfg.optim.lr, "optim.lr")
+    _need_positive(cfg.policy.trig_lengthscale, "policy.trig_lengthscale")
     if cfg.optim.compile:
         check_compiler()
     try:
@@ -186,7 +190,10 @@ def build_plan(cfg: DictConfig) -> ExperimentPlan:
 
     # a model of every size the run fits: the constructor checks its settings (no compute)
     model_cfg = cfg.model
-    instantiate(model_cfg, _partial_=True)(num_agents=n)
+    try:
+        instantiate(model_cfg, _partial_=True)(num_agents=n)
+    except ValueError as err:
+        raise ConfigError(f"model.{err}") from None
 
     def fleets_of_a_seed() -> tuple[FleetEnv, list[FleetEnv]]:
         base = _make_fleet(cfg, agents, steps)

@@ -2,8 +2,9 @@
 
 from fleet_rl.kernels.spherical_coregion import (
     SphericalCoregionalizationKernel,
+    check_correlation,
     spherical_angles,
     spherical_cholesky,
 )
 
-__all__ = ["SphericalCoregionalizationKernel", "spherical_angles", "spherical_cholesky"]
+__all__ = ["SphericalCoregionalizationKernel", "check_correlation", "spherical_angles", "spherical_cholesky"]

@@ -15,7 +15,9 @@ import torch
 from gpytorch.constraints import Interval
 from gpytorch.kernels import Kernel
 
-__all__ = ["SphericalCoregionalizationKernel", "spherical_cholesky", "spherical_angles"]
+from fleet_rl._checks import brief, flag, integer
+
+__all__ = ["SphericalCoregionalizationKernel", "check_correlation", "spherical_cholesky", "spherical_angles"]
 
 
 def spherical_cholesky(angles: torch.Tensor, num_tasks: int) -> torch.Tensor:
@@ -71,6 +73,31 @@ def spherical_angles(corr: torch.Tensor) -> torch.Tensor:
     return torch.stack(angles, dim=-1)
 
 
+def check_correlation(corr, n: int, name: str = "correlation") -> torch.Tensor:
+    """``corr`` as a float64 tensor, checked to be ``[..., n, n]`` correlation matrices.
+
+    Raises:
+        ValueError: (one line) a wrong shape, NaN or inf, an asymmetric matrix, a diagonal other
+            than ones, or a matrix that is not positive definite.
+    """
+    try:
+        corr = torch.as_tensor(corr, dtype=torch.float64)
+    except (TypeError, ValueError, RuntimeError):
+        raise ValueError(f"{name} must be a [..., {n}, {n}] tensor, got {brief(corr)}") from None
+    if corr.dim() < 2 or corr.shape[-2:] != (n, n):
+        raise ValueError(f"{name} must be [..., {n}, {n}], got {tuple(corr.shape)}")
+    if not torch.isfinite(corr).all():
+        raise ValueError(f"{name} matrix contains NaN or inf")
+    if not torch.allclose(corr, corr.mT, atol=1e-10):
+        raise ValueError(f"{name} matrix is not symmetric")
+    eye = torch.eye(n, dtype=corr.dtype)
+    if not torch.allclose(torch.diagonal(corr, dim1=-2, dim2=-1), eye.diagonal(), atol=1e-10):
+        raise ValueError(f"{name} matrix must have a unit diagonal")
+    if n > 1 and torch.linalg.eigvalsh(corr).min() <= 1e-12:
+        raise ValueError(f"{name} matrix is not positive definite")
+    return corr
+
+
 class SphericalCoregionalizationKernel(Kernel):
     r"""A kernel over discrete task (agent) indices whose matrix is a learned correlation matrix.
 
@@ -119,8 +146,8 @@ class SphericalCoregionalizationKernel(Kernel):
         learn_scales: bool = False,
         **kwargs,
     ):
-        if not isinstance(num_tasks, int) or num_tasks < 1:
-            raise ValueError(f"num_tasks must be a positive integer, got {num_tasks!r}")
+        num_tasks = integer(num_tasks, "num_tasks", minimum=1)
+        learn_scales = flag(learn_scales, "learn_scales")
         super().__init__(batch_shape=batch_shape, **kwargs)
         self.num_tasks = num_tasks
         self.learn_scales = learn_scales
@@ -166,19 +193,13 @@ class SphericalCoregionalizationKernel(Kernel):
         Raises:
             ValueError: if ``corr`` has the wrong shape or is not a valid correlation matrix.
         """
-        corr = torch.as_tensor(corr, dtype=self.raw_angles.dtype, device=self.raw_angles.device)
         n = self.num_tasks
-        if corr.shape[-2:] != (n, n):
-            raise ValueError(f"correlation must be [..., {n}, {n}], got {tuple(corr.shape)}")
-        if not torch.isfinite(corr).all():
-            raise ValueError("correlation matrix contains NaN or inf")
-        if not torch.allclose(corr, corr.mT, atol=1e-10):
-            raise ValueError("correlation matrix is not symmetric")
-        eye = torch.eye(n, dtype=corr.dtype, device=corr.device)
-        if not torch.allclose(torch.diagonal(corr, dim1=-2, dim2=-1), eye.diagonal(), atol=1e-10):
-            raise ValueError("correlation matrix must have a unit diagonal")
-        if n > 1 and torch.linalg.eigvalsh(corr).min() <= 1e-12:
-            raise ValueError("correlation matrix is not positive definite")
+        corr = check_correlation(corr, n).to(dtype=self.raw_angles.dtype, device=self.raw_angles.device)
+        if corr.shape[:-2] not in (torch.Size([]), self.batch_shape):
+            raise ValueError(
+                f"correlation must be [{n}, {n}] or [{', '.join(map(str, self.batch_shape))}, {n}, {n}], "
+                f"got {tuple(corr.shape)}"
+            )
         psi = spherical_angles(corr).expand(*self.batch_shape, n * (n - 1) // 2)
         # keep the angles strictly inside (0, pi) so that the logit stays finite
         eps = 1e-12

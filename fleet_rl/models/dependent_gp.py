@@ -29,11 +29,11 @@ import torch
 from gpytorch.constraints import GreaterThan, Positive
 from gpytorch.kernels import RBFKernel, ScaleKernel
 
-from fleet_rl._checks import as_float64, gaussian_input, one_of, positive
-from fleet_rl.kernels import SphericalCoregionalizationKernel
+from fleet_rl._checks import as_float64, brief, check_gaussian_batch, flag, integer, one_of, positive
+from fleet_rl.kernels import SphericalCoregionalizationKernel, check_correlation
 from fleet_rl.models.exact_mll import exact_mll, robust_cholesky
 from fleet_rl.models.fit import fit_marginal_likelihood
-from fleet_rl.models.moments import PredictiveTerms, moment_match, prepare
+from fleet_rl.models.moments import PredictiveTerms, check_info, moment_match_ex, prepare
 from fleet_rl.models.posterior import Posterior, agent_terms, exact_posterior, fitc_posterior, inducing_subset
 
 __all__ = ["DependentGP", "Coupling", "Posterior"]
@@ -79,7 +79,9 @@ def _above_one(value, name: str) -> float:
 
 
 def _check_fitc(sparse_threshold, num_inducing, inducing_seed, inducing_jitter) -> None:
-    if sparse_threshold is not None and (not isinstance(sparse_threshold, int) or sparse_threshold < 0):
+    if sparse_threshold is not None and (
+        isinstance(sparse_threshold, bool) or not isinstance(sparse_threshold, int) or sparse_threshold < 0
+    ):
         raise ValueError(f"sparse_threshold must be None or a non-negative integer, got {sparse_threshold!r}")
     if isinstance(num_inducing, bool) or not isinstance(num_inducing, int) or num_inducing < 1:
         raise ValueError(f"num_inducing must be a positive integer, got {num_inducing!r}")
@@ -144,14 +146,15 @@ class DependentGP(torch.nn.Module):
         inducing_jitter: float = 1e-8,
     ):
         super().__init__()
-        if not isinstance(num_agents, int) or num_agents < 1:
-            raise ValueError(f"num_agents must be a positive integer, got {num_agents!r}")
+        num_agents = integer(num_agents, "num_agents", minimum=1)
         coupling = one_of(coupling, Coupling, "coupling")
-        if initial_correlation is not None and coupling != "dependent":
-            raise ValueError("initial_correlation is only used with coupling='dependent'")
+        if initial_correlation is not None:
+            if coupling != "dependent":
+                raise ValueError("initial_correlation is only used with coupling='dependent'")
+            initial_correlation = check_correlation(initial_correlation, num_agents, "initial_correlation")
         self.num_agents = num_agents
         self.coupling = coupling
-        self.shared_correlation = shared_correlation
+        self.shared_correlation = flag(shared_correlation, "shared_correlation")
         self.noise_floor = positive(noise_floor, "noise_floor")
         self.max_jitter_tries = _count(max_jitter_tries, "max_jitter_tries")
         self.fit_iterations = _count(fit_iterations, "fit_iterations")
@@ -171,26 +174,40 @@ class DependentGP(torch.nn.Module):
     def _check_data(self, inputs, targets, agents):
         x = as_float64(inputs, "inputs", ndim=2)
         y = as_float64(targets, "targets", ndim=2)
-        t = torch.as_tensor(agents)
+        if x.shape[1] == 0 or y.shape[1] == 0:
+            raise ValueError(
+                f"inputs and targets need at least one column, got shapes {tuple(x.shape)}, {tuple(y.shape)}"
+            )
+        t = self._agent_labels(agents, "agents")
         if t.dim() != 1:
             raise ValueError(f"agents must be a 1-d tensor, got shape {tuple(t.shape)}")
-        if t.is_floating_point():
-            if not torch.isfinite(t).all() or (t != t.round()).any():
-                raise ValueError("agents must hold integer agent indices")
-        t = t.long()
         if not (x.shape[0] == y.shape[0] == t.shape[0]):
             raise ValueError(
                 f"inputs, targets and agents must have the same length, got {x.shape[0]}, {y.shape[0]}, {t.shape[0]}"
             )
         if x.shape[0] == 0:
             raise ValueError("no training data")
-        self._check_agent(t)
         return x, y, t
 
-    def _check_agent(self, agent: torch.Tensor) -> None:
-        if agent.numel() and (agent.min() < 0 or agent.max() >= self.num_agents):
-            bad = agent[(agent < 0) | (agent >= self.num_agents)][0].item()
-            raise ValueError(f"agent index {bad} out of range for {self.num_agents} agents")
+    def _agent_labels(self, agents, name: str) -> torch.Tensor:
+        """``agents`` (an int, a sequence or a tensor of agent indices) as a long tensor, checked to
+        hold integers in ``[0, num_agents)``."""
+        bad = ValueError(f"{name} must hold integer agent indices, got {brief(agents)}")
+        if agents is None or isinstance(agents, str):
+            raise bad
+        try:
+            t = torch.as_tensor(agents)
+        except (TypeError, ValueError, RuntimeError):
+            raise bad from None
+        if t.dtype == torch.bool or t.is_complex():
+            raise bad
+        if t.is_floating_point() and (not torch.isfinite(t).all() or (t != t.round()).any()):
+            raise bad
+        t = t.long()
+        if t.numel() and (t.min() < 0 or t.max() >= self.num_agents):
+            first = t[(t < 0) | (t >= self.num_agents)][0].item()
+            raise ValueError(f"agent index {first} out of range for {self.num_agents} agents")
+        return t
 
     def _build(self, x: torch.Tensor, y: torch.Tensor, t: torch.Tensor) -> None:
         n, d = x.shape
@@ -223,7 +240,11 @@ class DependentGP(torch.nn.Module):
             task.raw_angles.data.fill_(-math.inf)
             task.raw_angles.requires_grad_(False)
         elif self.coupling == "independent":
-            task.raw_angles.data.zero_()  # psi = pi/2: C = I (to 1e-16)
+            # psi = pi/2 to the last bit, with the constraint's bounds as stored (its upper bound
+            # pi is rounded to float32 by GPyTorch): C = I to 1e-16
+            con = task.raw_angles_constraint
+            half = (math.pi / 2 - con.lower_bound) / (con.upper_bound - con.lower_bound)
+            task.raw_angles.data.copy_(torch.logit(half.to(task.raw_angles.dtype)).expand_as(task.raw_angles))
             task.raw_angles.requires_grad_(False)
         elif self._initial_correlation is not None:
             task.set_correlation(self._initial_correlation)
@@ -331,29 +352,43 @@ class DependentGP(torch.nn.Module):
         Args:
             lengthscales: ``[E, D]``; signal_variances: ``[E]``; noise_variances: ``[E]``;
             correlation: ``[A, A]`` (or ``[E, A, A]`` per output), ``dependent`` only.
+
+        Raises:
+            ValueError: (one line) a bad value; then nothing is changed.
         """
         gp = self._require_data()
         e, d = self.num_outputs, self.train_inputs.shape[1]
+        # every argument is checked before anything is written
+        ls = sv = nv = corr = None
+        if lengthscales is not None:
+            ls = as_float64(lengthscales, "lengthscales", ndim=2)
+            if ls.shape != (e, d) or (ls <= 0).any():
+                raise ValueError(f"lengthscales must be positive with shape ({e}, {d}), got {tuple(ls.shape)}")
+        if signal_variances is not None:
+            sv = as_float64(signal_variances, "signal_variances", ndim=1)
+            if sv.shape != (e,) or (sv <= 0).any():
+                raise ValueError(f"signal_variances must be positive with shape ({e},)")
+        if noise_variances is not None:
+            nv = as_float64(noise_variances, "noise_variances", ndim=1)
+            if nv.shape != (e,) or (nv < self.noise_floor).any():
+                raise ValueError(f"noise_variances must be >= noise_floor={self.noise_floor} with shape ({e},)")
+        if correlation is not None:
+            if self.coupling != "dependent":
+                raise ValueError(f"the correlation is fixed for coupling={self.coupling!r}")
+            corr = check_correlation(correlation, self.num_agents)
+            batch = self.task_kernel.batch_shape
+            if corr.shape[:-2] not in (torch.Size([]), batch):
+                a = self.num_agents
+                raise ValueError(f"correlation must be [{a}, {a}] or [{e}, {a}, {a}], got {tuple(corr.shape)}")
         with torch.no_grad():
-            if lengthscales is not None:
-                ls = as_float64(lengthscales, "lengthscales", ndim=2)
-                if ls.shape != (e, d) or (ls <= 0).any():
-                    raise ValueError(f"lengthscales must be positive with shape ({e}, {d}), got {tuple(ls.shape)}")
+            if ls is not None:
                 self._scale_kernel.base_kernel.lengthscale = ls.unsqueeze(-2)
-            if signal_variances is not None:
-                sv = as_float64(signal_variances, "signal_variances", ndim=1)
-                if sv.shape != (e,) or (sv <= 0).any():
-                    raise ValueError(f"signal_variances must be positive with shape ({e},)")
+            if sv is not None:
                 self._scale_kernel.outputscale = sv
-            if noise_variances is not None:
-                nv = as_float64(noise_variances, "noise_variances", ndim=1)
-                if nv.shape != (e,) or (nv < self.noise_floor).any():
-                    raise ValueError(f"noise_variances must be >= noise_floor={self.noise_floor} with shape ({e},)")
+            if nv is not None:
                 gp.likelihood.noise = nv.unsqueeze(-1)
-            if correlation is not None:
-                if self.coupling != "dependent":
-                    raise ValueError(f"the correlation is fixed for coupling={self.coupling!r}")
-                self.task_kernel.set_correlation(correlation)
+            if corr is not None:
+                self.task_kernel.set_correlation(corr)
         self._invalidate()
         return self
 
@@ -455,14 +490,10 @@ class DependentGP(torch.nn.Module):
         d = self.train_inputs.shape[1]
         if x.shape[1] != d:
             raise ValueError(f"inputs must have {d} columns, got {x.shape[1]}")
-        a = torch.as_tensor(agent)
-        if a.is_floating_point() and (not torch.isfinite(a).all() or (a != a.round()).any()):
-            raise ValueError(f"agent must hold integer agent indices, got {agent!r}")
-        a = a.long()
+        a = self._agent_labels(agent, "agent")
         a = a.expand(x.shape[0]) if a.dim() == 0 else a
         if a.shape != (x.shape[0],):
             raise ValueError(f"agent must be an int or a [{x.shape[0]}] tensor, got shape {tuple(a.shape)}")
-        self._check_agent(a)
         gp.eval()
         e = self.num_outputs
         means, variances = [], []
@@ -504,10 +535,26 @@ class DependentGP(torch.nn.Module):
         num_inducing, seed, jitter = settings
         if inducing is None:
             inducing = inducing_subset(self.train_inputs.shape[0], num_inducing, seed)
+        else:
+            inducing = self._check_inducing(inducing)
         inducing, post = fitc_posterior(self, inducing, jitter)
         if default:
             self._inducing, self._sparse = inducing, post
         return inducing, post
+
+    def _check_inducing(self, inducing) -> torch.Tensor:
+        """``inducing`` checked to be distinct indices of training points: ``[M]`` long, ``M >= 1``."""
+        n = self.train_inputs.shape[0]
+        bad = f"inducing must be distinct integer indices in [0, {n}), got {brief(inducing)}"
+        try:
+            idx = torch.as_tensor(inducing)
+        except (TypeError, ValueError, RuntimeError):
+            raise ValueError(bad) from None
+        if idx.dim() != 1 or idx.numel() == 0 or idx.dtype == torch.bool or idx.is_floating_point():
+            raise ValueError(bad)
+        if idx.min() < 0 or idx.max() >= n or idx.unique().numel() != idx.numel():
+            raise ValueError(bad)
+        return idx.long()
 
     def _fitc_settings(self, fitc: dict) -> tuple[int, int, float]:
         unknown = set(fitc) - {"num_inducing", "inducing_seed", "inducing_jitter"}
@@ -532,7 +579,8 @@ class DependentGP(torch.nn.Module):
             **fitc: FITC settings for this call (:meth:`sparse_posterior`).
         """
         agent = self._agent_index(agent)
-        sparse = self.uses_sparse() if sparse is None else sparse
+        self._fitc_settings(fitc)
+        sparse = self.uses_sparse() if sparse is None else flag(sparse, "sparse")
         if sparse:
             idx, post = self.sparse_posterior(**fitc)
         else:
@@ -540,10 +588,11 @@ class DependentGP(torch.nn.Module):
         return agent_terms(self, agent, idx, post)
 
     def _agent_index(self, agent) -> int:
-        a = int(agent)
-        if a != agent or not 0 <= a < self.num_agents:
-            raise ValueError(f"agent index {agent} out of range for {self.num_agents} agents")
-        return a
+        """``agent`` checked to be one agent index."""
+        t = self._agent_labels(agent, "agent")
+        if t.dim() != 0:
+            raise ValueError(f"agent must be one agent index, got {brief(agent)}")
+        return int(t)
 
     def predict_moments(self, mean, cov, agent: int, observation_noise: bool = False, sparse: bool | None = None):
         """Exact predictive moments of the state difference for a Gaussian input.
@@ -568,14 +617,14 @@ class DependentGP(torch.nn.Module):
         single = m.dim() == 1
         m, s = (m.unsqueeze(0), s.unsqueeze(0)) if single else (m, s)
         d = self.train_inputs.shape[1]
-        if m.shape[-1] != d or s.shape[-2:] != (d, d) or s.shape[0] != m.shape[0]:
-            raise ValueError(f"mean must be [B, {d}] and cov [B, {d}, {d}], got {tuple(m.shape)}, {tuple(s.shape)}")
-        gaussian_input(m, s)
-        agent, sparse = self._agent_index(agent), self.uses_sparse() if sparse is None else bool(sparse)
+        check_gaussian_batch(m, s, d)
+        observation_noise = flag(observation_noise, "observation_noise")
+        agent, sparse = self._agent_index(agent), self.uses_sparse() if sparse is None else flag(sparse, "sparse")
         key = (agent, sparse)
         cache = self.__dict__.setdefault("_prepared", {})
         if key not in cache:  # the terms hold until the data or hyperparameters change (_invalidate)
             cache[key] = prepare(self.predictive_terms(agent, sparse))
-        mu, sigma, v = moment_match(cache[key], m, s, observation_noise)
+        mu, sigma, v, info = moment_match_ex(cache[key], m, s, observation_noise)
+        check_info(info, "input covariance")
         cross = s @ v
         return (mu[0], sigma[0], cross[0]) if single else (mu, sigma, cross)

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 import torch
 
+from fleet_rl._checks import check_gaussian_batch
 from fleet_rl.errors import NumericalError
 
 __all__ = [
@@ -382,6 +383,8 @@ def stack_terms(terms: list[PredictiveTerms]) -> PredictiveTerms:
     Returns:
         :class:`PredictiveTerms` with ``inputs [B, n, D]``, ``beta [B, E, n]``, ``k_inv [B, E, n, n]``, ...
     """
+    if not terms:
+        raise ValueError("stack_terms needs the terms of at least one GP")
     fields = {}
     for f in _FIELDS:
         values = [getattr(t, f) for t in terms]
@@ -499,9 +502,13 @@ def moment_match(terms, mean: torch.Tensor, cov: torch.Tensor, observation_noise
         computed without inverting ``S``); ``Cov[x, Δ] = cov @ v``.
 
     Raises:
-        MomentMatchingError: if ``cov`` is not positive semi-definite or not finite.
+        ValueError: (one line) ``mean`` or ``cov`` of the wrong shape, not finite, or ``cov`` not
+            symmetric positive semi-definite.
+        MomentMatchingError: the moments are not a valid Gaussian.
     """
-    mu, sigma, v, info = moment_match_ex(terms, mean, cov, observation_noise)
+    prep = prepare(terms)
+    check_gaussian_batch(mean, cov, prep.terms.inputs.shape[-1])
+    mu, sigma, v, info = moment_match_ex(prep, mean, cov, observation_noise)
     check_info(info, "input covariance")
     return mu, sigma, v
 

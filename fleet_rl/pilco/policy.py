@@ -27,7 +27,7 @@ from enum import Enum
 
 import torch
 
-from fleet_rl._checks import one_of
+from fleet_rl._checks import as_float64, brief, check_gaussian_batch, flag, integer, one_of
 from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms, check_info, moment_match_ex, prepare
 from fleet_rl.pilco.transforms import squash_moments
 
@@ -89,24 +89,34 @@ class RBFPolicy(torch.nn.Module):
         noisy_input: bool = False,
     ):
         super().__init__()
-        if num_basis < 1 or input_dim < 1 or action_dim < 1:
-            raise ValueError("input_dim, action_dim and num_basis must be >= 1")
+        input_dim = integer(input_dim, "input_dim", minimum=1)
+        action_dim = integer(action_dim, "action_dim", minimum=1)
+        num_basis = integer(num_basis, "num_basis", minimum=1)
+        if generator is not None and not isinstance(generator, torch.Generator):
+            raise ValueError(f"generator must be a torch.Generator or None, got {brief(generator)}")
+        bound = torch.as_tensor(u_max, dtype=torch.float64)
+        if (
+            bound.dim() > 1
+            or bound.numel() not in (1, action_dim)
+            or not bool((bound > 0).all() & bound.isfinite().all())
+        ):
+            raise ValueError(f"u_max must be positive and finite, one bound or {action_dim}, got {brief(u_max)}")
         squash = one_of(squash, Squash, "squash")
         form = one_of(form, PolicyForm, "form")
         if centres is None:
             centres = torch.randn(num_basis, input_dim, generator=generator, dtype=torch.float64)
-        centres = torch.as_tensor(centres, dtype=torch.float64)
+        centres = as_float64(centres, "centres")
         if centres.shape != (num_basis, input_dim):
             raise ValueError(f"centres must be [{num_basis}, {input_dim}], got {tuple(centres.shape)}")
         if lengthscales is None:
             lengthscales = torch.ones(input_dim, dtype=torch.float64)
-        lengthscales = torch.as_tensor(lengthscales, dtype=torch.float64)
+        lengthscales = as_float64(lengthscales, "lengthscales")
         if lengthscales.shape != (input_dim,) or not bool((lengthscales > 0).all()):
             raise ValueError(f"lengthscales must be [{input_dim}] and positive, got {lengthscales.tolist()}")
         self.squash = squash
         self.form = form
-        self.noisy_input = bool(noisy_input)
-        self.register_buffer("u_max", torch.as_tensor(u_max, dtype=torch.float64).expand(action_dim).clone())
+        self.noisy_input = flag(noisy_input, "noisy_input")
+        self.register_buffer("u_max", bound.expand(action_dim).clone())
         self.centres = torch.nn.Parameter(centres.clone())
         self.weights = torch.nn.Parameter(
             0.1 * torch.randn(num_basis, action_dim, generator=generator, dtype=torch.float64)
@@ -149,7 +159,16 @@ class RBFPolicy(torch.nn.Module):
         return sf2 * (torch.exp(-0.5 * r2) @ beta)  # sf2 = 1 exactly for the weights form
 
     def forward(self, s: torch.Tensor) -> torch.Tensor:
-        """Deterministic action ``[B, U]`` for policy inputs ``[B, D_p]``."""
+        """Deterministic action ``[B, U]`` for policy inputs ``[B, D_p]``.
+
+        Raises:
+            ValueError: ``s`` is not ``[B, D_p]`` or not finite.
+        """
+        d = self.centres.shape[1]
+        if not isinstance(s, torch.Tensor) or s.dim() != 2 or s.shape[1] != d:
+            raise ValueError(f"policy inputs must be a [B, {d}] tensor, got {brief(s)}")
+        if not bool(torch.isfinite(s).all()):
+            raise ValueError("policy inputs contain NaN or inf")
         z = self.unsquashed(s)
         if self.squash == "sin":
             return self.u_max * torch.sin(z)
@@ -168,7 +187,12 @@ class RBFPolicy(torch.nn.Module):
 
         Returns:
             ``(mean [B, U], cov [B, U, U], v [B, D_p, U])`` with ``Cov[s, u] = cov @ v``.
+
+        Raises:
+            ValueError: (one line) ``mean`` or ``cov`` of the wrong shape, not finite, or ``cov``
+                not symmetric positive semi-definite.
         """
+        check_gaussian_batch(mean, cov, self.centres.shape[1])
         mu, su, v, info = self.moments_ex(mean, cov, prepared)
         check_info(info, "policy input covariance")
         return mu, su, v

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field, replace
 import torch
 import torch.utils.checkpoint
 
+from fleet_rl._checks import as_float64, gaussian_input, integer, positive
 from fleet_rl.models.moments import (
     MomentMatchingError,
     PredictiveTerms,
@@ -72,6 +73,10 @@ class TaskSpec:
         u_max: action bound.
         reward_width: ``w`` of the saturating reward.
         start_mean, start_cov: ``[S]``, ``[S, S]`` start-state distribution.
+
+    Raises:
+        ValueError: (one line) an index out of range, a bound or width that is not positive and
+            finite, shapes that do not match, or a start covariance that is not symmetric PSD.
     """
 
     state_dim: int
@@ -86,13 +91,29 @@ class TaskSpec:
     start_cov: torch.Tensor = field(default=None)
 
     def __post_init__(self):
-        s = self.state_dim
+        s = self.state_dim = integer(self.state_dim, "state_dim", minimum=1)
+        self.angles = _indices(self.angles, "angles", s, empty=True)
+        aug = self.aug_dim
+        self.gp_inputs = _indices(self.gp_inputs, "gp_inputs", aug)
+        self.policy_inputs = _indices(self.policy_inputs, "policy_inputs", aug)
+        self.u_max = positive(self.u_max, "u_max")
+        self.reward_width = positive(self.reward_width, "reward_width")
         if self.start_mean is None:
             self.start_mean = torch.zeros(s, dtype=torch.float64)
         if self.start_cov is None:
             self.start_cov = 0.01 * torch.eye(s, dtype=torch.float64)
-        self.tip = torch.as_tensor(self.tip, dtype=torch.float64)
-        self.target = torch.as_tensor(self.target, dtype=torch.float64)
+        self.tip = as_float64(self.tip, "tip", ndim=2)
+        self.target = as_float64(self.target, "target", ndim=1)
+        if self.tip.shape[1] != aug or self.target.shape != self.tip.shape[:1]:
+            raise ValueError(
+                f"tip must be [P, {aug}] and target [P], got {tuple(self.tip.shape)}, {tuple(self.target.shape)}"
+            )
+        mean, cov = torch.as_tensor(self.start_mean), torch.as_tensor(self.start_cov)
+        if mean.shape != (s,) or cov.shape != (s, s):
+            raise ValueError(
+                f"start_mean must be [{s}] and start_cov [{s}, {s}], got {tuple(mean.shape)}, {tuple(cov.shape)}"
+            )
+        gaussian_input(mean[None], cov[None], "start_cov")
 
     def to(self, device: torch.device | str) -> TaskSpec:
         """The same task with its tensors on ``device``."""
@@ -108,6 +129,7 @@ class TaskSpec:
         cls, length: float = 1.0, u_max: float = 2.5, reward_width: float = DEFAULT_WIDTH, reward_form: str = "tip"
     ) -> TaskSpec:
         """State ``[θ, θ̇]``; GP and policy see ``[θ̇, sin θ, cos θ]``; tip ``(l sin θ, -l cos θ)``."""
+        length = positive(length, "length")
         tip = torch.tensor([[0.0, 0.0, length, 0.0], [0.0, 0.0, 0.0, -length]])
         proj, target = _reward_map(reward_form, 2, 4, tip, torch.tensor([0.0, length]))
         return cls(2, (0,), (1, 2, 3), (1, 2, 3), proj, target, u_max, reward_width)
@@ -117,9 +139,21 @@ class TaskSpec:
         cls, length: float = 0.5, u_max: float = 10.0, reward_width: float = DEFAULT_WIDTH, reward_form: str = "tip"
     ) -> TaskSpec:
         """State ``[x, ẋ, θ, θ̇]``; GP and policy see ``[x, ẋ, θ̇, sin θ, cos θ]``; tip ``(x + l sin θ, -l cos θ)``."""
+        length = positive(length, "length")
         tip = torch.tensor([[1.0, 0.0, 0.0, 0.0, length, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, -length]])
         proj, target = _reward_map(reward_form, 4, 6, tip, torch.tensor([0.0, length]))
         return cls(4, (2,), (0, 1, 3, 4, 5), (0, 1, 3, 4, 5), proj, target, u_max, reward_width)
+
+
+def _indices(values, name: str, bound: int, empty: bool = False) -> tuple[int, ...]:
+    """``values`` as a tuple of distinct ints in ``[0, bound)`` (non-empty unless ``empty``)."""
+    try:
+        out = tuple(integer(v, name) for v in values)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a sequence of integer indices, got {values!r}") from None
+    if (not out and not empty) or len(set(out)) != len(out) or any(not 0 <= v < bound for v in out):
+        raise ValueError(f"{name} must be distinct indices in [0, {bound}), got {values!r}")
+    return out
 
 
 def _reward_map(form: str, state_dim: int, aug_dim: int, tip: torch.Tensor, tip_target: torch.Tensor):
@@ -364,8 +398,7 @@ def rollout(
     Raises:
         RolloutError: naming the step and entry where a NaN or inf appeared.
     """
-    if horizon < 1:
-        raise ValueError(f"horizon must be >= 1, got {horizon}")
+    horizon = integer(horizon, "horizon", minimum=1)
     gp = prepare(gp)
     pol_prep = policy.prepared()
     problems = max(gp.batch, pol_prep.batch)
