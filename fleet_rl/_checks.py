@@ -49,24 +49,24 @@ def brief(value) -> str:
 def _real(value, name: str, what: str) -> float:
     """``value`` as a float; booleans, strings and ``None`` are refused, not converted."""
     if value is None or isinstance(value, bool | str):
-        raise ValueError(f"{name} must be {what}, got {value!r}")
+        raise ValueError(f"{name} must be {what}, got {brief(value)}")
     try:
         return float(value)
     except (TypeError, ValueError, RuntimeError):
-        raise ValueError(f"{name} must be {what}, got {value!r}") from None
+        raise ValueError(f"{name} must be {what}, got {brief(value)}") from None
 
 
 def check_gaussian_batch(mean: torch.Tensor, cov: torch.Tensor, d: int) -> None:
-    """Raise unless ``mean`` is ``[B, d]`` and ``cov`` ``[B, d, d]`` with ``B >= 1``, and they pass
-    :func:`gaussian_input`."""
-    if (
-        mean.dim() != 2
-        or cov.dim() != 3
-        or mean.shape[1] != d
-        or cov.shape[1:] != (d, d)
-        or cov.shape[0] != mean.shape[0]
-    ):
-        raise ValueError(f"mean must be [B, {d}] and cov [B, {d}, {d}], got {tuple(mean.shape)}, {tuple(cov.shape)}")
+    """Raise unless ``mean`` is ``[B, d]`` and ``cov`` ``[B, d, d]`` (floating-point tensors, ``B >= 1``)
+    and they pass :func:`gaussian_input`."""
+    if not (isinstance(mean, torch.Tensor) and isinstance(cov, torch.Tensor)):
+        raise ValueError(f"mean and cov must be tensors, got {brief(mean)}, {brief(cov)}")
+    if not (mean.is_floating_point() and cov.is_floating_point()):
+        raise ValueError(f"mean and cov must be floating-point tensors, got {mean.dtype}, {cov.dtype}")
+    ranks = mean.dim() == 2 and cov.dim() == 3
+    if not ranks or mean.shape[1] != d or cov.shape[1:] != (d, d) or cov.shape[0] != mean.shape[0]:
+        shapes = f"{tuple(mean.shape)}, {tuple(cov.shape)}"
+        raise ValueError(f"mean must be [B, {d}] and cov [B, {d}, {d}], got {shapes}")
     if mean.shape[0] == 0:
         raise ValueError("mean and cov hold no input distribution (B = 0)")
     gaussian_input(mean, cov)
@@ -76,7 +76,7 @@ def positive(value, name: str) -> float:
     """Return ``value`` as a float, raising unless it is finite and > 0."""
     v = _real(value, name, "a positive finite number")
     if not math.isfinite(v) or v <= 0:
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+        raise ValueError(f"{name} must be a positive finite number, got {brief(value)}")
     return v
 
 
@@ -84,7 +84,7 @@ def non_negative(value, name: str) -> float:
     """Return ``value`` as a float, raising unless it is finite and >= 0."""
     v = _real(value, name, "a non-negative finite number")
     if not math.isfinite(v) or v < 0:
-        raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
+        raise ValueError(f"{name} must be a non-negative finite number, got {brief(value)}")
     return v
 
 
@@ -92,7 +92,7 @@ def finite_nonzero(value, name: str) -> float:
     """Return ``value`` as a float, raising unless it is finite and != 0."""
     v = _real(value, name, "a non-zero finite number")
     if not math.isfinite(v) or v == 0:
-        raise ValueError(f"{name} must be a non-zero finite number, got {value!r}")
+        raise ValueError(f"{name} must be a non-zero finite number, got {brief(value)}")
     return v
 
 
@@ -101,13 +101,13 @@ def integer(value, name: str, minimum: int | None = None) -> int:
     booleans, floats, strings, and values below ``minimum``."""
     what = "an integer" if minimum is None else f"an integer >= {minimum}"
     if isinstance(value, bool):
-        raise ValueError(f"{name} must be {what}, got {value!r}")
+        raise ValueError(f"{name} must be {what}, got {brief(value)}")
     try:
         v = operator.index(value)
     except TypeError:
-        raise ValueError(f"{name} must be {what}, got {value!r}") from None
+        raise ValueError(f"{name} must be {what}, got {brief(value)}") from None
     if minimum is not None and v < minimum:
-        raise ValueError(f"{name} must be {what}, got {value!r}")
+        raise ValueError(f"{name} must be {what}, got {brief(value)}")
     return v
 
 
@@ -115,7 +115,7 @@ def flag(value, name: str) -> bool:
     """Return ``value`` if it is a boolean (Python or NumPy), raising for anything else."""
     if isinstance(value, bool | np.bool_):
         return bool(value)
-    raise ValueError(f"{name} must be True or False, got {value!r}")
+    raise ValueError(f"{name} must be True or False, got {brief(value)}")
 
 
 def one_of(value, options: type[Enum], name: str) -> str:
@@ -124,7 +124,7 @@ def one_of(value, options: type[Enum], name: str) -> str:
     try:
         return options(getattr(value, "value", value)).value
     except ValueError:
-        raise ValueError(f"{name} must be one of {[o.value for o in options]}, got {value!r}") from None
+        raise ValueError(f"{name} must be one of {[o.value for o in options]}, got {brief(value)}") from None
 
 
 REJECTED_LOSS = 1e6  # loss reported for an L-BFGS trial point where the objective is not defined

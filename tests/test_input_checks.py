@@ -259,3 +259,34 @@ def test_the_model_refuses_data_without_columns():
             DependentGP(1).set_data(bad_x, bad_y, a)
     with pytest.raises(ValueError, match="agents must hold integer agent indices"):
         DependentGP(2).set_data(x, y, torch.tensor([True, False, True, False]))
+
+
+def test_a_task_spec_moves_to_a_device_without_being_checked_again():
+    moved = TaskSpec.pendulum().to("meta")  # meta tensors hold no values to check
+    assert moved.tip.device.type == "meta" and moved.start_cov.device.type == "meta"
+
+
+@pytest.mark.parametrize(
+    "build",
+    [
+        lambda: make_fleet("pendulum", torch.zeros(30, 30)),
+        lambda: TaskSpec.pendulum(u_max=torch.ones(30, 30)),
+        lambda: RBFPolicy(3, noisy_input=torch.ones(30, 30, dtype=torch.bool)),
+        lambda: TaskSpec(2, (0,), (1, 2, 3), (1, 2, 3), torch.zeros(2, 4), torch.zeros(2), 2.5, start_mean="ab"),
+        lambda: TaskSpec(
+            2,
+            (0,),
+            (1, 2, 3),
+            (1, 2, 3),
+            torch.zeros(2, 4),
+            torch.zeros(2),
+            2.5,
+            start_cov=torch.eye(2, dtype=torch.long),
+        ),
+        lambda: DependentGP(2, initial_correlation=torch.eye(2).expand(3, 2, 2)),
+    ],
+)
+def test_large_or_odd_values_get_a_one_line_value_error(build):
+    with pytest.raises(ValueError) as err:
+        build()
+    _one_line(err)

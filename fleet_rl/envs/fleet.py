@@ -18,7 +18,7 @@ from pathlib import Path
 import gymnasium as gym
 from omegaconf import OmegaConf
 
-from fleet_rl._checks import integer
+from fleet_rl._checks import brief, integer
 
 __all__ = [
     "EnvName",
@@ -74,9 +74,9 @@ def make_fleet(env_id_or_short_name: str, agents: list[dict], **common) -> list[
             for bad parameters).
     """
     if isinstance(agents, Mapping | str) or not isinstance(agents, Sequence) or not agents:
-        raise ValueError(f"agents must be a non-empty list of dicts (one per agent), got {agents!r}")
+        raise ValueError(f"agents must be a non-empty list of dicts (one per agent), got {brief(agents)}")
     if not all(isinstance(a, Mapping) for a in agents):
-        raise ValueError(f"agents must be a non-empty list of dicts (one per agent), got {agents!r}")
+        raise ValueError(f"agents must be a non-empty list of dicts (one per agent), got {brief(agents)}")
     steps = common.get("max_episode_steps")
     if steps is not None:
         common["max_episode_steps"] = integer(steps, "max_episode_steps", minimum=1)

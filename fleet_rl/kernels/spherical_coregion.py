@@ -90,8 +90,7 @@ def check_correlation(corr, n: int, name: str = "correlation") -> torch.Tensor:
         raise ValueError(f"{name} matrix contains NaN or inf")
     if not torch.allclose(corr, corr.mT, atol=1e-10):
         raise ValueError(f"{name} matrix is not symmetric")
-    eye = torch.eye(n, dtype=corr.dtype)
-    if not torch.allclose(torch.diagonal(corr, dim1=-2, dim2=-1), eye.diagonal(), atol=1e-10):
+    if not torch.allclose(torch.diagonal(corr, dim1=-2, dim2=-1), torch.ones_like(corr[..., 0]), atol=1e-10):
         raise ValueError(f"{name} matrix must have a unit diagonal")
     if n > 1 and torch.linalg.eigvalsh(corr).min() <= 1e-12:
         raise ValueError(f"{name} matrix is not positive definite")

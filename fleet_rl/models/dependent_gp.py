@@ -148,13 +148,18 @@ class DependentGP(torch.nn.Module):
         super().__init__()
         num_agents = integer(num_agents, "num_agents", minimum=1)
         coupling = one_of(coupling, Coupling, "coupling")
+        shared_correlation = flag(shared_correlation, "shared_correlation")
         if initial_correlation is not None:
             if coupling != "dependent":
                 raise ValueError("initial_correlation is only used with coupling='dependent'")
             initial_correlation = check_correlation(initial_correlation, num_agents, "initial_correlation")
+            if shared_correlation and initial_correlation.dim() > 2:
+                a = num_agents
+                shape = tuple(initial_correlation.shape)
+                raise ValueError(f"initial_correlation must be [{a}, {a}] with shared_correlation=True, got {shape}")
         self.num_agents = num_agents
         self.coupling = coupling
-        self.shared_correlation = flag(shared_correlation, "shared_correlation")
+        self.shared_correlation = shared_correlation
         self.noise_floor = positive(noise_floor, "noise_floor")
         self.max_jitter_tries = _count(max_jitter_tries, "max_jitter_tries")
         self.fit_iterations = _count(fit_iterations, "fit_iterations")
@@ -192,17 +197,20 @@ class DependentGP(torch.nn.Module):
     def _agent_labels(self, agents, name: str) -> torch.Tensor:
         """``agents`` (an int, a sequence or a tensor of agent indices) as a long tensor, checked to
         hold integers in ``[0, num_agents)``."""
-        bad = ValueError(f"{name} must hold integer agent indices, got {brief(agents)}")
+
+        def bad() -> ValueError:
+            return ValueError(f"{name} must hold integer agent indices, got {brief(agents)}")
+
         if agents is None or isinstance(agents, str):
-            raise bad
+            raise bad()
         try:
             t = torch.as_tensor(agents)
         except (TypeError, ValueError, RuntimeError):
-            raise bad from None
+            raise bad() from None
         if t.dtype == torch.bool or t.is_complex():
-            raise bad
+            raise bad()
         if t.is_floating_point() and (not torch.isfinite(t).all() or (t != t.round()).any()):
-            raise bad
+            raise bad()
         t = t.long()
         if t.numel() and (t.min() < 0 or t.max() >= self.num_agents):
             first = t[(t < 0) | (t >= self.num_agents)][0].item()

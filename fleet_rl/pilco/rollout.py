@@ -20,13 +20,14 @@ augmented state.
 
 from __future__ import annotations
 
+import copy
 import warnings
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import torch
 import torch.utils.checkpoint
 
-from fleet_rl._checks import as_float64, gaussian_input, integer, positive
+from fleet_rl._checks import as_float64, brief, gaussian_input, integer, positive
 from fleet_rl.models.moments import (
     MomentMatchingError,
     PredictiveTerms,
@@ -108,7 +109,11 @@ class TaskSpec:
             raise ValueError(
                 f"tip must be [P, {aug}] and target [P], got {tuple(self.tip.shape)}, {tuple(self.target.shape)}"
             )
-        mean, cov = torch.as_tensor(self.start_mean), torch.as_tensor(self.start_cov)
+        mean, cov = self.start_mean, self.start_cov
+        if not (isinstance(mean, torch.Tensor) and isinstance(cov, torch.Tensor)):
+            raise ValueError(f"start_mean and start_cov must be tensors, got {brief(mean)}, {brief(cov)}")
+        if not (mean.is_floating_point() and cov.is_floating_point()):
+            raise ValueError(f"start_mean and start_cov must be floating-point, got {mean.dtype}, {cov.dtype}")
         if mean.shape != (s,) or cov.shape != (s, s):
             raise ValueError(
                 f"start_mean must be [{s}] and start_cov [{s}, {s}], got {tuple(mean.shape)}, {tuple(cov.shape)}"
@@ -117,8 +122,10 @@ class TaskSpec:
 
     def to(self, device: torch.device | str) -> TaskSpec:
         """The same task with its tensors on ``device``."""
-        moved = {f: getattr(self, f).to(device) for f in ("tip", "target", "start_mean", "start_cov")}
-        return replace(self, **moved)
+        moved = copy.copy(self)  # not dataclasses.replace: the fields were checked when it was built
+        for f in ("tip", "target", "start_mean", "start_cov"):
+            setattr(moved, f, getattr(self, f).to(device))
+        return moved
 
     @property
     def aug_dim(self) -> int:
@@ -150,9 +157,9 @@ def _indices(values, name: str, bound: int, empty: bool = False) -> tuple[int, .
     try:
         out = tuple(integer(v, name) for v in values)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a sequence of integer indices, got {values!r}") from None
+        raise ValueError(f"{name} must be a sequence of integer indices, got {brief(values)}") from None
     if (not out and not empty) or len(set(out)) != len(out) or any(not 0 <= v < bound for v in out):
-        raise ValueError(f"{name} must be distinct indices in [0, {bound}), got {values!r}")
+        raise ValueError(f"{name} must be distinct indices in [0, {bound}), got {brief(values)}")
     return out
 
 
