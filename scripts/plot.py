@@ -6,6 +6,7 @@ python scripts/plot.py [--results results]
 import argparse
 import sys
 
+from fleet_rl.errors import FleetRLError
 from fleet_rl.fleet.plots import make_figures, summary
 
 
@@ -15,10 +16,11 @@ def main() -> None:
     args = parser.parse_args()
     try:
         paths = make_figures(args.results)
-    except ValueError as err:
+        text = summary(args.results)
+    except (ValueError, FleetRLError) as err:
         print(f"plot: error: {err}", file=sys.stderr)
         sys.exit(2)
-    print(summary(args.results))
+    print(text)
     for path in paths:
         print(path)
 

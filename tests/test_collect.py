@@ -111,6 +111,53 @@ def test_collect_refuses_overlapping_runs(tmp_path):
         collect([tmp_path / "a", tmp_path / "b"], tmp_path / "results")
 
 
+def test_collect_writes_nothing_when_a_later_table_fails_its_check(tmp_path):
+    """Overlapping cart-pole runs stop the collection before the (good) pendulum table is written."""
+    _fixture_sweep(tmp_path / "a", seeds=(0,))
+    _fixture_sweep(tmp_path / "b", seeds=(1,))
+    dup = tmp_path / "b" / "all_agents" / "seed=0"  # a copy of a's seed-0 cart-pole run
+    dup.mkdir(parents=True)
+    (dup / "episodes.csv").write_bytes((tmp_path / "a" / "all_agents" / "seed=0" / "episodes.csv").read_bytes())
+    for name in ("upper_bound", "naive", "dependent_gp"):  # b's pendulum runs away: no pendulum overlap
+        for f in (tmp_path / "b" / name / "seed=1").iterdir():
+            f.unlink()
+        (tmp_path / "b" / name / "seed=1").rmdir()
+    with pytest.raises(RunDirectoryError, match="cartpole episodes share their key"):
+        collect([tmp_path / "a", tmp_path / "b"], tmp_path / "results")
+    assert not (tmp_path / "results").exists()
+
+
+@pytest.mark.parametrize(
+    "file, content, message",
+    [
+        ("episodes.csv", "a,b\n1,2\n", "episodes.csv cannot be read \\(no column experiment"),
+        ("episodes.csv", '"unclosed\n', "episodes.csv cannot be read"),
+        ("status.json", "[1, 2]", "status.json cannot be read \\(not a JSON dict\\)"),
+        ("status.json", "{bad", "status.json cannot be read"),
+        ("correlation_matrices.json", '[{"role": "select", "episode": 1}]', "correlation_matrices.json cannot be read"),
+    ],
+)
+def test_collect_names_a_file_it_cannot_read_in_one_line(tmp_path, file, content, message):
+    _fixture_sweep(tmp_path / "multirun", seeds=(0,))
+    (tmp_path / "multirun" / "most_similar" / "seed=0" / file).write_text(content)
+    with pytest.raises(RunDirectoryError, match=message) as err:
+        collect([tmp_path / "multirun"], tmp_path / "results")
+    assert "\n" not in str(err.value)
+    assert not (tmp_path / "results").exists()
+
+
+def test_plot_draws_nothing_when_one_of_its_csvs_cannot_be_read(tmp_path):
+    _fixture_sweep(tmp_path / "multirun", seeds=(0,))
+    out = tmp_path / "results"
+    collect([tmp_path / "multirun"], out)
+    (out / "cartpole.csv").write_text("a,b\n1,2\n")
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "plot.py"), "--results", str(out)], capture_output=True, text=True
+    )
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "cartpole.csv cannot be read" in r.stderr
+    assert not list(out.glob("*.png"))
+
+
 def test_collect_finished_only_leaves_out_running_runs(tmp_path):
     _fixture_sweep(tmp_path / "multirun", seeds=(0, 1))
     write_json(tmp_path / "multirun" / "naive" / "seed=1" / "status.json", {"finished": False})

@@ -252,7 +252,7 @@ def test_run_started_with_the_other_kind_of_steps_says_which_setting_continues_i
 def test_a_run_directory_in_use_is_refused(tmp_path):
     """A second process given a run directory that a run holds stops with a one-line error and
     writes no checkpoint or results there (two sweep jobs that share a directory cannot write over
-    each other's; Hydra's own ``.hydra/`` files and log are written before the run starts)."""
+    each other's; the ``.hydra/`` record is written only once a run has passed its checks)."""
     from fleet_rl.fleet.checkpoint import file_lock
 
     out = tmp_path / "busy"
@@ -276,7 +276,8 @@ def test_an_unreadable_checkpoint_stops_the_run_with_one_line(tmp_path, content)
     """A truncated or corrupt checkpoint stops the run before any compute, with one line naming
     the file and the way out; the file is left as it was."""
     out = tmp_path / "run"
-    out.mkdir()
+    (out / ".hydra").mkdir(parents=True)
+    (out / ".hydra" / "config.yaml").write_text("the record of the run that was here\n")
     (out / "checkpoint.pt").write_bytes(content)
     r = subprocess.run(
         [*RUN, "+experiment=naive", *TINY, f"hydra.run.dir={out}"], cwd=tmp_path, capture_output=True, text=True
@@ -286,13 +287,15 @@ def test_an_unreadable_checkpoint_stops_the_run_with_one_line(tmp_path, content)
     assert len(lines) == 1 and "checkpoint.pt cannot be read as a checkpoint" in lines[0], r.stderr
     assert "move it away" in lines[0]
     assert (out / "checkpoint.pt").read_bytes() == content and not (out / "episodes.csv").exists()
+    assert (out / ".hydra" / "config.yaml").read_text() == "the record of the run that was here\n"
 
 
 def test_a_checkpoint_of_an_older_format_stops_the_run_with_one_line(tmp_path):
     """A readable checkpoint of another format stops the run before any compute, with one line
     naming the file, both formats and the way out; the file is left as it was."""
     out = tmp_path / "run"
-    out.mkdir()
+    (out / ".hydra").mkdir(parents=True)
+    (out / ".hydra" / "config.yaml").write_text("the record of the run that was here\n")
     torch.save({"format": FORMAT - 1, "config_hash": "0" * 64}, out / "checkpoint.pt")
     content = (out / "checkpoint.pt").read_bytes()
     r = subprocess.run(
@@ -303,6 +306,7 @@ def test_a_checkpoint_of_an_older_format_stops_the_run_with_one_line(tmp_path):
     expected = f"checkpoint.pt is a checkpoint of format {FORMAT - 1}, this version reads format {FORMAT}"
     assert len(lines) == 1 and expected in lines[0] and "move it away" in lines[0], r.stderr
     assert (out / "checkpoint.pt").read_bytes() == content and not (out / "episodes.csv").exists()
+    assert (out / ".hydra" / "config.yaml").read_text() == "the record of the run that was here\n"
 
 
 def test_finished_trials_keep_their_samples(runs):
@@ -356,4 +360,17 @@ def test_bad_input_exits_with_one_line(runs, name, message):
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], r.stderr
-    assert not (tmp / name / "episodes.csv").exists() and not (tmp / name / "checkpoint.pt").exists()
+    assert not (tmp / name).exists()  # not even Hydra's record or log: the refused command leaves nothing
+
+
+def test_a_run_directory_that_is_a_file_gets_one_line(tmp_path):
+    (tmp_path / "a_file").write_text("")
+    r = subprocess.run(
+        [*RUN, "+experiment=naive", *TINY, f"hydra.run.dir={tmp_path / 'a_file'}"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "the run directory cannot be made" in lines[0], r.stderr

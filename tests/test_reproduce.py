@@ -107,6 +107,14 @@ def test_bad_arguments_get_one_line_before_any_run(tmp_path):
     r = subprocess.run([*REPRODUCE, "--report", "--out", str(tmp_path / "none")], capture_output=True, text=True)
     assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "holds no runs directory" in r.stderr
     assert not (tmp_path / "none").exists()
+    for override, expected in (("episodes=abc", "could not be converted to Integer"), ("horizon=0", "horizon must be")):
+        r = subprocess.run(
+            [*REPRODUCE, "--out", str(tmp_path / "bad"), "--figure", "Figure 1", override],
+            capture_output=True,
+            text=True,
+        )
+        assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and expected in r.stderr, r.stderr
+        assert not (tmp_path / "bad").exists()  # checked before anything is written
 
 
 def test_an_unfinished_run_of_another_code_version_stops_the_command_before_any_run(tmp_path):

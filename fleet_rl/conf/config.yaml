@@ -17,6 +17,8 @@ defaults:
 # `python scripts/run.py +experiment=NAME --cfg job` prints the whole configuration.
 
 hydra:
+  # the command line writes .hydra/ itself, once a run has passed its checks
+  output_subdir: null
   job:
     name: fleet_rl
     config:

@@ -9,6 +9,7 @@ before any compute; set ``HYDRA_FULL_ERROR=1`` for the full traceback instead.
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 from pathlib import Path
 
@@ -16,13 +17,13 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.errors import HydraException
 from hydra.types import RunMode
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from fleet_rl.errors import FleetRLError
+from fleet_rl.errors import ConfigError, FleetRLError
 from fleet_rl.fleet.config import register_configs
 
-__all__ = ["main", "one_line"]
+__all__ = ["check_command", "main", "one_line"]
 
 _USER_FULL_ERROR = "FLEET_RL_FULL_ERROR"  # the user's HYDRA_FULL_ERROR, kept for subprocesses (joblib)
 
@@ -37,12 +38,57 @@ def _app(cfg: DictConfig) -> None:
     from fleet_rl.fleet.runner import run_experiment
 
     hc = HydraConfig.get()
+    run_dir = Path(hc.runtime.output_dir)
+    fresh = _only_an_empty_log(run_dir, f"{hc.job.name}.log")  # made by Hydra for this command
     try:
-        run_experiment(cfg, Path(hc.runtime.output_dir))
+        run_experiment(cfg, run_dir, before_compute=lambda: _save_record(run_dir, cfg))
     except (ValueError, FleetRLError) as err:
+        if fresh:  # a refused command leaves no directory behind
+            shutil.rmtree(run_dir, ignore_errors=True)
         if hc.mode == RunMode.MULTIRUN or os.environ.get(_USER_FULL_ERROR) == "1":
             raise  # the launcher reports the failed job
         _fail(err)
+
+
+def _only_an_empty_log(run_dir: Path, log_name: str) -> bool:
+    """Whether ``run_dir`` holds nothing but an empty ``log_name`` (Hydra's log, opened for this job)."""
+    entries = list(run_dir.iterdir()) if run_dir.is_dir() else [None]
+    return all(e is not None and e.name == log_name and e.is_file() and e.stat().st_size == 0 for e in entries)
+
+
+def _save_record(run_dir: Path, cfg: DictConfig) -> None:
+    """Hydra's record of the command in ``run_dir/.hydra`` (``config.yaml``, ``hydra.yaml``,
+    ``overrides.yaml``), written once the run has passed its checks, so that a refused command
+    leaves an existing run's record as it was (``hydra.output_subdir`` is null in the config)."""
+    from fleet_rl.fleet.results import atomic_write_text
+
+    hydra_cfg = HydraConfig.instance().cfg
+    out = run_dir / ".hydra"
+    out.mkdir(exist_ok=True)
+    nodes = {"config.yaml": cfg, "hydra.yaml": hydra_cfg, "overrides.yaml": hydra_cfg.hydra.overrides.task}
+    for name, node in nodes.items():
+        atomic_write_text(out / name, OmegaConf.to_yaml(node))
+
+
+def check_command(overrides: list[str]) -> None:
+    """Check the run that ``scripts/run.py OVERRIDES`` would start, without starting it: compose its
+    configuration and run the checks that :func:`~fleet_rl.fleet.runner.run_experiment` runs before
+    any compute (the ``hydra.*`` overrides are left to Hydra). Writes nothing.
+
+    Raises:
+        ConfigError: one line, for anything that would stop the run as a bad configuration.
+    """
+    from hydra import compose, initialize_config_dir
+
+    from fleet_rl.fleet.runner import build_plan
+
+    task = [o for o in overrides if not o.lstrip("+~").startswith("hydra.")]
+    try:
+        with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+            cfg = compose("config", overrides=task)
+        build_plan(cfg).close()
+    except (ValueError, FleetRLError, HydraException, OmegaConfBaseException) as err:
+        raise ConfigError(one_line(err)) from None
 
 
 def one_line(err: BaseException) -> str:
@@ -74,6 +120,10 @@ def main() -> None:
         if os.environ.get(_USER_FULL_ERROR) == "1":
             raise
         _fail(err)
+    except (FileExistsError, NotADirectoryError) as err:  # hydra.run.dir names a file
+        if os.environ.get(_USER_FULL_ERROR) == "1":
+            raise
+        _fail(ConfigError(f"the run directory cannot be made: {err}"))
 
 
 if __name__ == "__main__":

@@ -19,9 +19,9 @@ import logging
 from pathlib import Path
 
 import pandas as pd
-import torch
 
 from fleet_rl.errors import RunDirectoryError
+from fleet_rl.fleet.checkpoint import read_checkpoint
 from fleet_rl.fleet.results import (
     CORRELATION_COLUMNS,
     CORRELATIONS_CSV,
@@ -32,7 +32,8 @@ from fleet_rl.fleet.results import (
     SELECTION_CSV,
     STATUS_JSON,
     atomic_write_text,
-    read_episodes,
+    read_table,
+    unreadable,
 )
 
 __all__ = ["find_runs", "run_finished", "collect", "compute_time"]
@@ -52,10 +53,25 @@ def find_runs(roots) -> list[Path]:
     return sorted(runs)
 
 
+def _read_json(path: Path, kind: type):
+    """The JSON value in ``path``, which must be a ``kind``; a one-line error naming the file otherwise."""
+    try:
+        value = json.loads(path.read_text())
+    except (OSError, ValueError) as err:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        raise unreadable(path, err) from None
+    if not isinstance(value, kind):
+        raise RunDirectoryError(f"{path} cannot be read (not a JSON {kind.__name__})")
+    return value
+
+
 def run_finished(run: Path) -> bool:
-    """Whether the run's ``status.json`` says it finished (``False`` without one)."""
+    """Whether the run's ``status.json`` says it finished (``False`` without one).
+
+    Raises:
+        RunDirectoryError: the file is not a JSON object.
+    """
     status = run / STATUS_JSON
-    return status.exists() and bool(json.loads(status.read_text()).get("finished", False))
+    return status.exists() and bool(_read_json(status, dict).get("finished", False))
 
 
 def _write(df: pd.DataFrame, path: Path) -> None:
@@ -90,16 +106,15 @@ def collect(roots, out_dir: str | Path = "results", finished_only: bool = False)
                 log.info("run %s is not finished: left out", run)
                 continue
             log.warning("run %s is not finished: its rows so far are included", run)
-        episodes.append(read_episodes(run / EPISODES_CSV))
+        episodes.append(read_table(run / EPISODES_CSV, EPISODE_COLUMNS, episodes=True))
         if (run / CORRELATIONS_CSV).exists():
-            correlations.append(pd.read_csv(run / CORRELATIONS_CSV))
+            correlations.append(read_table(run / CORRELATIONS_CSV, CORRELATION_COLUMNS))
         selection += _selection_rows(run)
     if not episodes:
         raise RunDirectoryError(f"no finished run below {', '.join(map(str, roots))}")
     df = pd.concat(episodes, ignore_index=True)
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    written = {}
+    tables = {}  # every table is built and checked before anything is written
 
     sweep = df["experiment"] == "correlation_sweep"
     for env in ("pendulum", "cartpole"):
@@ -107,24 +122,25 @@ def collect(roots, out_dir: str | Path = "results", finished_only: bool = False)
         if part.empty:
             continue
         _check_unique(part, _KEY, f"{env} episodes")
-        part = part.sort_values(_KEY, kind="stable")
-        written[env] = out_dir / f"{env}.csv"
-        _write(part, written[env])
+        tables[env] = (f"{env}.csv", part.sort_values(_KEY, kind="stable"))
     if correlations:
         corr = pd.concat(correlations, ignore_index=True)[CORRELATION_COLUMNS]
         key = ["seed", "mass_b", "episode", "agent_a", "agent_b"]
         _check_unique(corr, key, "correlations")
-        corr = corr.sort_values(key, kind="stable")
-        written["correlations"] = out_dir / CORRELATIONS_CSV
-        _write(corr, written["correlations"])
+        tables["correlations"] = (CORRELATIONS_CSV, corr.sort_values(key, kind="stable"))
     if selection:
         sel = pd.DataFrame(selection, columns=SELECTION_COLUMNS)
         key = ["seed", "episode", "agent_a", "agent_b"]
         _check_unique(sel, key, "selection correlations")
-        written["selection"] = out_dir / SELECTION_CSV
-        _write(sel.sort_values(key, kind="stable"), written["selection"])
-    for name, path in written.items():
-        log.debug("%s: %s", name, path)
+        tables["selection"] = (SELECTION_CSV, sel.sort_values(key, kind="stable"))
+    if out_dir.exists() and not out_dir.is_dir():
+        raise RunDirectoryError(f"--out {out_dir} is a file, not a directory")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = {}
+    for name, (file_name, table) in tables.items():
+        written[name] = out_dir / file_name
+        _write(table, written[name])
+        log.debug("%s: %s", name, written[name])
     return written
 
 
@@ -135,18 +151,23 @@ def _selection_rows(run: Path) -> list[dict]:
     path = run / MATRICES_JSON
     if not path.exists():
         return []
-    matrices = json.loads(path.read_text())
-    owner = {m["episode"]: m["agents"][0] for m in matrices if m.get("role") == "plan"}
-    rows = []
-    for m in matrices:
-        if m.get("role") != "select":
-            continue
-        agents, corr, target = m["agents"], m["correlation"], owner[m["episode"]]
-        i = agents.index(target)
-        for j, a in enumerate(agents):
-            if a != target:
-                rows.append({"seed": m["seed"], "episode": m["episode"], "agent_a": target, "agent_b": a})
-                rows[-1]["correlation"] = corr[i][j]
+    matrices = _read_json(path, list)
+    try:
+        owner = {m["episode"]: m["agents"][0] for m in matrices if m.get("role") == "plan"}
+        rows = []
+        for m in matrices:
+            if m.get("role") != "select":
+                continue
+            agents, corr, target = m["agents"], m["correlation"], owner[m["episode"]]
+            i = agents.index(target)
+            for j, a in enumerate(agents):
+                if a != target:
+                    rows.append({"seed": m["seed"], "episode": m["episode"], "agent_a": target, "agent_b": a})
+                    rows[-1]["correlation"] = corr[i][j]
+    except (AttributeError, IndexError, KeyError, TypeError, ValueError) as err:
+        raise RunDirectoryError(
+            f"{path} cannot be read (a malformed matrix entry: {type(err).__name__} {err})"
+        ) from None
     return rows
 
 
@@ -180,19 +201,25 @@ def compute_time(roots, cache_dirs=()) -> pd.DataFrame:
         ``minutes_per_episode``.
     """
     frames = []
+    needed = ["experiment", "seed", "episode", "fit_seconds", "policy_seconds"]
     for run in find_runs(roots):
-        frames.append(read_episodes(run / EPISODES_CSV).assign(_run=str(run), _finished=run_finished(run)))
+        rows = read_table(run / EPISODES_CSV, needed, episodes=True)
+        frames.append(rows.assign(_run=str(run), _finished=run_finished(run)))
     for d in map(Path, cache_dirs):
         if not d.is_dir():
             raise RunDirectoryError(f"no such cache directory: {d}")
     cached = {p.resolve() for d in map(Path, cache_dirs) for p in [*d.glob("*.pt"), *d.glob("*.partial")]}
     for path in sorted(p for p in cached if p.suffix == ".pt" or not p.with_suffix(".pt").exists()):
-        rows = torch.load(path, weights_only=True)["rows"]
-        frames.append(pd.DataFrame(rows).assign(_run=str(path), _finished=path.suffix == ".pt"))
+        entry = read_checkpoint(path)
+        if not isinstance(entry.get("rows"), list):
+            raise RunDirectoryError(f"{path} is not a pre-training cache entry (no rows)")
+        frames.append(pd.DataFrame(entry["rows"]).assign(_run=str(path), _finished=path.suffix == ".pt"))
     if not frames:
         raise RunDirectoryError(f"no {EPISODES_CSV} below {', '.join(map(str, roots))} and no cached pre-training")
     df = pd.concat(frames, ignore_index=True)
     df = df[df["episode"] > 0]
+    if df.empty:
+        raise RunDirectoryError(f"no learned episode below {', '.join(map(str, roots))} to count")
     if "mass_b" not in df:
         df["mass_b"] = float("nan")
     out = []

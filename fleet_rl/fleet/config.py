@@ -174,7 +174,7 @@ class FleetConfig:
     base: dict[str, Any] = field(default_factory=dict)
     dissimilar: dict[str, Any] | None = None
     strategy: str = "none"  # the strategy group's name (a label of the rows)
-    top_k: int = 2  # experiment.data=top_k: partners per learner (at most size - 1)
+    top_k: int = 2  # experiment.data=top_k: partners per learner (capped at the other agents' number)
     select_episodes: int = 1  # top_k: the selection fit sees each agent's newest this many episodes
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from fleet_rl.fleet.cli import check_command
 from fleet_rl.fleet.fleet_report import STRATEGIES, fleet_report
 from fleet_rl.fleet.reproduce import run_command, run_commands, timed_record
 
@@ -41,6 +42,7 @@ def run_fleet(
 
     Raises:
         ValueError: a bad argument (before anything runs).
+        ConfigError: a bad override (before anything is written).
         RuntimeError: a run failed (its log is named).
     """
     strategies = list(STRATEGIES) if strategies is None else list(strategies)
@@ -50,11 +52,10 @@ def run_fleet(
     if unknown or not strategies:
         raise ValueError(f"unknown strategy {unknown or strategies}: choose from {list(STRATEGIES)}")
     out = Path(out).resolve()
-    out.mkdir(parents=True, exist_ok=True)
-    record_path = out / RECORD_JSON
-    record = json.loads(record_path.read_text()) if record_path.exists() else {}
-    record.update(command=command, jobs=jobs, trials=trials)
-    record.setdefault("wall_seconds", 0.0)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out} is a file, not an output directory")
+    if bench_csv is not None and not Path(bench_csv).is_file():
+        raise ValueError(f"no such benchmark CSV: {bench_csv}")
     commands = {
         s: [
             sys.executable,
@@ -70,6 +71,13 @@ def run_fleet(
         ]
         for s in strategies
     }
+    for s in strategies:  # a bad override stops it before anything is written
+        check_command(commands[s][2:])
+    out.mkdir(parents=True, exist_ok=True)
+    record_path = out / RECORD_JSON
+    record = json.loads(record_path.read_text()) if record_path.exists() else {}
+    record.update(command=command, jobs=jobs, trials=trials)
+    record.setdefault("wall_seconds", 0.0)
     bar = tqdm(total=len(strategies), desc="fleet", unit="run")
     with timed_record(record, record, record_path) as tick, bar:
         run_commands(strategies, commands, out / "logs", jobs, bar, on_tick=tick)

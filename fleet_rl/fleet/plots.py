@@ -19,7 +19,14 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 from scipy import stats
 
-from fleet_rl.fleet.results import SELECTION_CSV, read_episodes
+from fleet_rl.fleet.results import (
+    CORRELATION_COLUMNS,
+    CORRELATIONS_CSV,
+    EPISODE_COLUMNS,
+    SELECTION_CSV,
+    read_episodes,
+    read_table,
+)
 
 __all__ = [
     "LABELS",
@@ -243,14 +250,19 @@ def summary(results: str | Path) -> str:
 def make_figures(results: str | Path) -> list[Path]:
     """Draw the figures whose CSVs exist in ``results``; return their paths."""
     results = Path(results)
-    out = []
-    for env, (name, experiments, title) in FIGURES.items():
+    tables = {}  # every CSV is read and checked before any figure is drawn
+    for env in FIGURES:
         path = results / f"{env}.csv"
         if path.exists():
-            out.append(plot_returns(read_episodes(path), experiments, results / name, title))
-    if (results / "correlations.csv").exists():
-        corr = pd.read_csv(results / "correlations.csv")
-        out.append(plot_correlations(corr, results / "figure2_correlations.png"))
-    if not out:
+            tables[env] = read_table(path, EPISODE_COLUMNS, episodes=True)
+    if (results / CORRELATIONS_CSV).exists():
+        tables["correlations"] = read_table(results / CORRELATIONS_CSV, CORRELATION_COLUMNS)
+    if not tables:
         raise ValueError(f"no collected results in {results}: run scripts/collect.py first")
+    out = []
+    for env, (name, experiments, title) in FIGURES.items():
+        if env in tables:
+            out.append(plot_returns(tables[env], experiments, results / name, title))
+    if "correlations" in tables:
+        out.append(plot_correlations(tables["correlations"], results / "figure2_correlations.png"))
     return out

@@ -41,6 +41,7 @@ from tqdm import tqdm
 
 from fleet_rl.errors import RunDirectoryError
 from fleet_rl.fleet.claims import claims_report
+from fleet_rl.fleet.cli import check_command
 from fleet_rl.fleet.collect import collect, run_finished
 from fleet_rl.fleet.config import EXPERIMENTS
 from fleet_rl.fleet.plots import FIGURES as PLOT_FIGURES
@@ -217,6 +218,7 @@ def reproduce(
 
     Raises:
         ValueError: a bad argument (before anything runs).
+        ConfigError: a bad override, or one that does not fit an experiment (before anything is written).
         RunDirectoryError: an unfinished run was started by another code version (before anything
             runs), unless ``mixed_versions``.
         RuntimeError: an experiment failed (its log is named).
@@ -232,9 +234,8 @@ def reproduce(
     if bad:
         raise ValueError(f"unknown experiment(s) {bad}: choose from {sorted(EXPERIMENTS)}")
     out = Path(out).resolve()
-    out.mkdir(parents=True, exist_ok=True)
-    record_path = out / RECORD_JSON
-    record = _load_record(record_path, command, jobs)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out} is a file, not an output directory")
     commands, keys = {}, {}
     for fig in figures:
         keys[fig] = []
@@ -243,6 +244,10 @@ def reproduce(
             for key, seed, k in _runs(name, trials):
                 commands[key] = _command(key, name, out, seed, k, extra)
                 keys[fig].append(key)
+            check_command(commands[keys[fig][-1]][2:])  # a bad override stops it before anything is written
+    out.mkdir(parents=True, exist_ok=True)
+    record_path = out / RECORD_JSON
+    record = _load_record(record_path, command, jobs)
     if not mixed_versions:
         _check_versions([out / "runs" / key for key in commands])
     names = list(commands)

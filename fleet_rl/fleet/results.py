@@ -25,6 +25,7 @@ __all__ = [
     "SELECTION_CSV",
     "STATUS_JSON",
     "atomic_write_bytes",
+    "read_table",
     "atomic_write_text",
     "read_episodes",
     "write_csv",
@@ -104,6 +105,35 @@ def read_episodes(*paths: str | os.PathLike):
     import pandas as pd
 
     return pd.concat([pd.read_csv(p, dtype={"shared_with": str}) for p in paths], ignore_index=True)
+
+
+def unreadable(path: str | os.PathLike, err: BaseException):
+    """The one-line :class:`~fleet_rl.errors.RunDirectoryError` for a result file that ``err`` kept from being read."""
+    from fleet_rl.errors import RunDirectoryError
+
+    reason = " ".join(str(err).split())[:160] or type(err).__name__
+    return RunDirectoryError(f"{path} cannot be read ({reason})")
+
+
+def read_table(path: str | os.PathLike, columns: list[str], episodes: bool = False):
+    """The rows of the CSV ``path`` (a pandas ``DataFrame``; :func:`read_episodes` if ``episodes``),
+    checked to hold ``columns``.
+
+    Raises:
+        RunDirectoryError: one line naming the file, if it cannot be parsed or lacks a column.
+    """
+    import pandas as pd
+
+    from fleet_rl.errors import RunDirectoryError
+
+    try:
+        df = read_episodes(path) if episodes else pd.read_csv(path)
+    except (OSError, ValueError, pd.errors.ParserError) as err:
+        raise unreadable(path, err) from None
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise RunDirectoryError(f"{path} cannot be read (no column {', '.join(missing)})")
+    return df
 
 
 def write_json(path: str | os.PathLike, obj) -> None:

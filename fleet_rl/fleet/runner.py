@@ -19,6 +19,7 @@ import dataclasses
 import logging
 import math
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -165,6 +166,8 @@ def build_plan(cfg: DictConfig) -> ExperimentPlan:
 
     agents = fleet_members(cfg) if cfg.fleet.size is not None else _configured_agents(cfg)
     n = len(agents)
+    if n == 0:
+        raise ConfigError("env.agents must list at least one agent")
     learners = list(range(n)) if exp.learners is None else list(exp.learners)
     if not learners or len(set(learners)) != len(learners) or not all(0 <= a < n for a in learners):
         raise ConfigError(f"experiment.learners must be distinct agent indices in [0, {n}), got {learners}")
@@ -298,12 +301,17 @@ def _started_with(cfg: DictConfig, ckpt: Path) -> str | None:
     return None
 
 
-def run_experiment(cfg: DictConfig, out_dir: str | Path) -> Path:
+def run_experiment(cfg: DictConfig, out_dir: str | Path, before_compute: Callable[[], None] | None = None) -> Path:
     """Run (or continue, or skip if finished) the experiment ``cfg`` in ``out_dir``; return ``episodes.csv``.
 
     The run holds ``out_dir/run.lock`` throughout, so a second process given the same directory
     (two sweep jobs whose overrides differ only in a key left out of the directory's name) stops
     with a one-line error instead of writing over the first one's checkpoint.
+
+    Args:
+        before_compute: called once the configuration and the directory's checkpoint have passed
+            every check, before the run writes or computes anything (not for a finished run); the
+            command line writes its record of the command there.
     """
     out_dir = Path(out_dir)
     plan = build_plan(cfg)  # everything is checked before any compute
@@ -311,7 +319,7 @@ def run_experiment(cfg: DictConfig, out_dir: str | Path) -> Path:
         with file_lock(out_dir / "run", wait=False) as taken:
             if not taken:
                 raise RunDirectoryError(f"{out_dir} is being run by another process: {OWN_DIRECTORY}")
-            return _run_locked(cfg, out_dir, plan)
+            return _run_locked(cfg, out_dir, plan, before_compute)
     finally:
         plan.close()  # on every path: finished, stopped, refused or failed
 
@@ -358,7 +366,7 @@ def _record(plan: ExperimentPlan, slot: dict, trial: Trial, t: int, k: int, rows
         slot["state"] = None
 
 
-def _run_locked(cfg: DictConfig, out_dir: Path, plan: ExperimentPlan) -> Path:
+def _run_locked(cfg: DictConfig, out_dir: Path, plan: ExperimentPlan, before_compute=None) -> Path:
     h = config_hash(cfg)
     ckpt = out_dir / CHECKPOINT
     ids = _trial_ids(plan)
@@ -371,6 +379,8 @@ def _run_locked(cfg: DictConfig, out_dir: Path, plan: ExperimentPlan) -> Path:
             raise RunDirectoryError(message) from None
         raise
     csv_path = out_dir / EPISODES_CSV
+    if before_compute is not None and not state["finished"]:
+        before_compute()
     if cfg.fleet.size is not None:  # who the members are: agent index and environment parameters
         spread = str(cfg.fleet.spread_param)
         members = [
