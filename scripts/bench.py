@@ -545,27 +545,42 @@ def bench_fleet(args) -> None:
                     pd.DataFrame(rows).to_csv(args.csv, index=False)
 
 
+def _at_least(low: int):
+    """An argparse type: an integer >= ``low``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
+        return value
+
+    return parse
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="cmd", required=True)
     p = sub.add_parser("fit", help="time DependentGP.fit")
-    p.add_argument("--n", type=int, default=1500)
-    p.add_argument("--iterations", type=int, default=100)
-    p.add_argument("--repeats", type=int, default=2)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--n", type=_at_least(1), default=1500)
+    p.add_argument("--iterations", type=_at_least(0), default=100)
+    p.add_argument("--repeats", type=_at_least(1), default=2)
+    p.add_argument("--threads", type=_at_least(1), default=2)
     p.set_defaults(func=bench_fit)
     p = sub.add_parser("moments", help="time moment matching and rollouts")
-    p.add_argument("--n", type=int, nargs="+", default=[100, 400, 1600])
-    p.add_argument("--horizon", type=int, default=40)
-    p.add_argument("--torchrl-max-n", type=int, default=800)
+    p.add_argument("--n", type=_at_least(1), nargs="+", default=[100, 400, 1600])
+    p.add_argument("--horizon", type=_at_least(1), default=40)
+    p.add_argument("--torchrl-max-n", type=_at_least(0), default=800)
     p.add_argument(
         "--allocator",
         choices=["keep", "default", "both"],
         default="both",
         help="glibc heap setting: keep freed memory mapped (what the entry points use), glibc's default, or both",
     )
-    p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--repeats", type=_at_least(1), default=5)
+    p.add_argument("--threads", type=_at_least(1), default=2)
     p.add_argument(
         "--no-compiled",
         dest="compiled",
@@ -574,19 +589,19 @@ def main(argv=None) -> None:
     )
     p.set_defaults(func=bench_moments)
     p = sub.add_parser("public", help="DependentGP.predict_moments, one call, against TorchRL")
-    p.add_argument("--n", type=int, nargs="+", default=[300])
-    p.add_argument("--repeats", type=int, default=30)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--n", type=_at_least(1), nargs="+", default=[300])
+    p.add_argument("--repeats", type=_at_least(1), default=30)
+    p.add_argument("--threads", type=_at_least(1), default=2)
     p.set_defaults(func=bench_public)
     p = sub.add_parser("batch", help="pendulum rollouts: B=1 against a batch")
-    p.add_argument("--n", type=int, nargs="+", default=[80, 240, 560])
-    p.add_argument("--batch", type=int, default=10)
-    p.add_argument("--horizon", type=int, default=40)
-    p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--n", type=_at_least(1), nargs="+", default=[80, 240, 560])
+    p.add_argument("--batch", type=_at_least(1), default=10)
+    p.add_argument("--horizon", type=_at_least(1), default=40)
+    p.add_argument("--repeats", type=_at_least(1), default=3)
+    p.add_argument("--threads", type=_at_least(1), default=1)
     p.add_argument(
         "--q-chunk",
-        type=int,
+        type=_at_least(1),
         nargs="+",
         default=None,
         help="bounds on Q's block size (moments.q_block_elements) to time the problems with, interleaved",
@@ -594,27 +609,27 @@ def main(argv=None) -> None:
     p.set_defaults(func=bench_batch)
     p = sub.add_parser("device", help="lockstep rollouts on the CPU against a GPU (device=cuda)")
     p.add_argument("--device", default="cuda")
-    p.add_argument("--n", type=int, nargs="+", default=[80, 320, 640])
-    p.add_argument("--batch", type=int, nargs="+", default=[1, 10, 80])
-    p.add_argument("--horizon", type=int, default=40)
-    p.add_argument("--repeats", type=int, default=2)
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--n", type=_at_least(1), nargs="+", default=[80, 320, 640])
+    p.add_argument("--batch", type=_at_least(1), nargs="+", default=[1, 10, 80])
+    p.add_argument("--horizon", type=_at_least(1), default=40)
+    p.add_argument("--repeats", type=_at_least(1), default=2)
+    p.add_argument("--threads", type=_at_least(1), default=1)
     p.set_defaults(func=bench_device)
     p = sub.add_parser("trial", help="target-only PILCO trials: lockstep (trials=K) against one run per seed")
     p.add_argument("--env", choices=sorted(_TRIAL_PRESETS), default="pendulum")
-    p.add_argument("--seeds", type=int, default=10, help="K: seeds seed ... seed + K - 1")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--episodes", type=int, default=7)
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--seeds", type=_at_least(1), default=10, help="K: seeds seed ... seed + K - 1")
+    p.add_argument("--seed", type=_at_least(0), default=0)
+    p.add_argument("--episodes", type=_at_least(1), default=7)
+    p.add_argument("--threads", type=_at_least(1), default=1)
     p.add_argument("--lockstep-only", action="store_true", help="skip the K single runs")
     p.add_argument("--out", default=None, help="keep the run directories here (default: a temporary directory)")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="more overrides for both")
     p.set_defaults(func=bench_trial)
     p = sub.add_parser("fleet", help="+experiment=fleet: wall time per fleet episode and peak memory against N")
-    p.add_argument("--sizes", type=int, nargs="+", default=[2, 4, 8, 16, 32])
+    p.add_argument("--sizes", type=_at_least(1), nargs="+", default=[2, 4, 8, 16, 32])
     p.add_argument("--strategies", nargs="+", default=["independent", "top_k", "dependent"])
-    p.add_argument("--episodes", type=int, default=1, help="learned episodes after the random one")
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--episodes", type=_at_least(1), default=1, help="learned episodes after the random one")
+    p.add_argument("--threads", type=_at_least(1), default=1)
     p.add_argument("--csv", default=None, help="also write the table here (fleet_report reads it)")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="more overrides for every run")
     p.set_defaults(func=bench_fleet)

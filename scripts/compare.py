@@ -12,8 +12,17 @@ import argparse
 import math
 import sys
 
+import pandas as pd
+
+from fleet_rl.errors import FleetRLError
 from fleet_rl.fleet.plots import compare_sweeps
-from fleet_rl.fleet.results import read_episodes
+from fleet_rl.fleet.results import read_table
+
+COLUMNS = ["experiment", "seed", "agent", "episode", "return"]
+
+
+def _sweep(paths: list[str]) -> pd.DataFrame:
+    return pd.concat([read_table(p, COLUMNS, episodes=True) for p in paths], ignore_index=True)
 
 
 def main() -> None:
@@ -25,8 +34,8 @@ def main() -> None:
     parser.add_argument("--labels", nargs=2, default=["a", "b"], metavar=("A", "B"))
     args = parser.parse_args()
     try:
-        r = compare_sweeps(read_episodes(*args.a), read_episodes(*args.b), args.experiment, args.agent)
-    except (OSError, ValueError) as err:
+        r = compare_sweeps(_sweep(args.a), _sweep(args.b), args.experiment, args.agent)
+    except (OSError, ValueError, FleetRLError) as err:
         print(f"compare: error: {err}", file=sys.stderr)
         sys.exit(2)
     la, lb = args.labels

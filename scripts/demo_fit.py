@@ -22,6 +22,8 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     if not -1.0 < args.rho < 1.0:
         parser.error(f"--rho must lie in (-1, 1), got {args.rho}")
+    if args.samples < 2:
+        parser.error(f"--samples must be at least 2, got {args.samples}")
     corr = torch.tensor([[1.0, args.rho], [args.rho, 1.0]], dtype=torch.float64)
     x, y, t = sample_icm(corr, args.samples, num_outputs=4, seed=args.seed)
     t0 = time.perf_counter()

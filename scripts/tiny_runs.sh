@@ -4,6 +4,8 @@
 # (cmp each file; identical files mean identical results for these seeds and settings).
 #   scripts/tiny_runs.sh OUT
 set -euo pipefail
+if [ $# -ne 1 ]; then echo "usage: scripts/tiny_runs.sh OUT (an empty or new directory)" >&2; exit 2; fi
+if [ -e "$1" ] && [ ! -d "$1" ]; then echo "tiny_runs.sh: $1 is a file; give an empty OUT directory" >&2; exit 2; fi
 OUT=$(realpath -m "$1"); cd "$(dirname "$0")/.."
 if [ -e "$OUT/runs" ]; then echo "tiny_runs.sh: $OUT/runs exists; give an empty OUT" >&2; exit 2; fi
 mkdir -p "$OUT"; failed=0

@@ -43,3 +43,9 @@ def test_bench_device_refuses_what_is_not_a_cuda_device_in_one_line(device):
     assert run.returncode != 0
     lines = run.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("bench.py device: "), run.stderr
+
+
+@pytest.mark.parametrize("args", [["fit", "--threads", "0"], ["fleet", "--sizes", "0"], ["batch", "--n", "abc"]])
+def test_bench_refuses_a_count_below_its_minimum(args):
+    run = _bench(*args, check=False)
+    assert run.returncode == 2 and "error: argument" in run.stderr.strip().splitlines()[-1], run.stderr
