@@ -15,8 +15,8 @@ def main() -> None:
     parser.add_argument("--results", default="results", help="directory of the collected CSVs (default: results)")
     args = parser.parse_args()
     try:
+        text = summary(args.results)  # reads every CSV, so a bad one stops it before a figure is drawn
         paths = make_figures(args.results)
-        text = summary(args.results)
     except (ValueError, FleetRLError) as err:
         print(f"plot: error: {err}", file=sys.stderr)
         sys.exit(2)

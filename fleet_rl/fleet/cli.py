@@ -9,7 +9,6 @@ before any compute; set ``HYDRA_FULL_ERROR=1`` for the full traceback instead.
 from __future__ import annotations
 
 import os
-import shutil
 import sys
 from pathlib import Path
 
@@ -39,21 +38,34 @@ def _app(cfg: DictConfig) -> None:
 
     hc = HydraConfig.get()
     run_dir = Path(hc.runtime.output_dir)
-    fresh = _only_an_empty_log(run_dir, f"{hc.job.name}.log")  # made by Hydra for this command
+    log_name = f"{hc.job.name}.log"
+    started = []
+
+    def before_compute() -> None:
+        started.append(True)
+        _save_record(run_dir, cfg)
+
     try:
-        run_experiment(cfg, run_dir, before_compute=lambda: _save_record(run_dir, cfg))
+        run_experiment(cfg, run_dir, before_compute=before_compute)
     except (ValueError, FleetRLError) as err:
-        if fresh:  # a refused command leaves no directory behind
-            shutil.rmtree(run_dir, ignore_errors=True)
+        if not started:  # refused: a directory Hydra made for this command goes again
+            _remove_if_only_an_empty_log(run_dir, log_name)
         if hc.mode == RunMode.MULTIRUN or os.environ.get(_USER_FULL_ERROR) == "1":
             raise  # the launcher reports the failed job
         _fail(err)
 
 
-def _only_an_empty_log(run_dir: Path, log_name: str) -> bool:
-    """Whether ``run_dir`` holds nothing but an empty ``log_name`` (Hydra's log, opened for this job)."""
-    entries = list(run_dir.iterdir()) if run_dir.is_dir() else [None]
-    return all(e is not None and e.name == log_name and e.is_file() and e.stat().st_size == 0 for e in entries)
+def _remove_if_only_an_empty_log(run_dir: Path, log_name: str) -> None:
+    """Remove ``run_dir`` if it holds nothing but an empty ``log_name`` (Hydra's log, opened for
+    this job), never anything else: a run that another process holds has its ``run.lock`` there."""
+    log_file = run_dir / log_name
+    try:
+        if [e.name for e in run_dir.iterdir()] != [log_name] or log_file.stat().st_size != 0:
+            return
+        log_file.unlink()
+        run_dir.rmdir()  # fails, and so keeps the directory, if anything appeared meanwhile
+    except OSError:
+        pass
 
 
 def _save_record(run_dir: Path, cfg: DictConfig) -> None:
@@ -73,7 +85,8 @@ def _save_record(run_dir: Path, cfg: DictConfig) -> None:
 def check_command(overrides: list[str]) -> None:
     """Check the run that ``scripts/run.py OVERRIDES`` would start, without starting it: compose its
     configuration and run the checks that :func:`~fleet_rl.fleet.runner.run_experiment` runs before
-    any compute (the ``hydra.*`` overrides are left to Hydra). Writes nothing.
+    any compute (the ``hydra.*`` overrides are left to Hydra). Writes nothing. For launchers, outside
+    a running Hydra application (Hydra's compose API needs its global state free).
 
     Raises:
         ConfigError: one line, for anything that would stop the run as a bad configuration.

@@ -23,8 +23,8 @@ from fleet_rl.fleet.results import (
     CORRELATION_COLUMNS,
     CORRELATIONS_CSV,
     EPISODE_COLUMNS,
+    SELECTION_COLUMNS,
     SELECTION_CSV,
-    read_episodes,
     read_table,
 )
 
@@ -211,7 +211,7 @@ def summary(results: str | Path) -> str:
         path = results / f"{env}.csv"
         if not path.exists():
             continue
-        df = read_episodes(path)
+        df = read_table(path, EPISODE_COLUMNS, episodes=True)
         t = returns_table(df)
         lines.append(f"{title}: mean return ± 95% CI over trials")
         wide = t.assign(cell=[_mean_ci(m, c) for m, c in zip(t["mean"], t["ci95"], strict=True)])
@@ -237,11 +237,11 @@ def summary(results: str | Path) -> str:
             rate = float((ms["shared_with"] == "1").mean()) if len(ms) else float("nan")
             lines.append(f"most_similar chose agent 1 in {rate:.0%} of {len(ms)} learned episodes (paper: 79%)")
             if (results / SELECTION_CSV).exists():
-                lines += _selection_summary(pd.read_csv(results / SELECTION_CSV))
+                lines += _selection_summary(read_table(results / SELECTION_CSV, SELECTION_COLUMNS))
         lines.append("")
-    path = results / "correlations.csv"
+    path = results / CORRELATIONS_CSV
     if path.exists():
-        t = _final_correlations(pd.read_csv(path))
+        t = _final_correlations(read_table(path, CORRELATION_COLUMNS))
         lines.append("Learned C[0, 1] at the last episode, by agent 1's pole mass (mean, std over trials)")
         lines.append(t.to_string(index=False, na_rep="n/a"))
     return "\n".join(lines).rstrip() + "\n"
