@@ -29,7 +29,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
-from fleet_rl._checks import rollout_device
+from fleet_rl._checks import positive, rollout_device
 from fleet_rl.errors import ConfigError, RunDirectoryError
 from fleet_rl.fleet.agents import FleetEnv
 from fleet_rl.fleet.checkpoint import (
@@ -92,9 +92,10 @@ def _need_int(value, name: str, minimum: int) -> int:
 
 
 def _need_positive(value, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not (math.isfinite(value) and value > 0):
-        raise ConfigError(f"{name} must be a positive finite number, got {value!r}")
-    return value
+    try:
+        return positive(value, name)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
 
 
 def _make_fleet(cfg: DictConfig, agents: list[dict], steps: int) -> FleetEnv:
