@@ -363,14 +363,25 @@ def test_bad_input_exits_with_one_line(runs, name, message):
     assert not (tmp / name).exists()  # not even Hydra's record or log: the refused command leaves nothing
 
 
+def _refused_line(tmp_path: Path, *args: str) -> str:
+    """The one stderr line of ``scripts/run.py ARGS``, which must exit with status 2."""
+    r = subprocess.run([*RUN, *args], cwd=tmp_path, capture_output=True, text=True)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    return lines[0]
+
+
+def test_a_sweep_with_one_bad_job_starts_none(tmp_path):
+    sweep_dir = tmp_path / "sweep"
+    line = _refused_line(
+        tmp_path, "-m", "+experiment=naive", "optim.method=lbfgs,bfgs", *TINY, f"hydra.sweep.dir={sweep_dir}"
+    )
+    assert "sweep job [+experiment=naive optim.method=bfgs" in line and "'bfgs'" in line
+    assert not sweep_dir.exists()  # the good job did not start either
+
+
 def test_a_run_directory_that_is_a_file_gets_one_line(tmp_path):
     (tmp_path / "a_file").write_text("")
-    r = subprocess.run(
-        [*RUN, "+experiment=naive", *TINY, f"hydra.run.dir={tmp_path / 'a_file'}"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-    )
-    assert r.returncode == 2
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and "the run directory cannot be made" in lines[0], r.stderr
+    line = _refused_line(tmp_path, "+experiment=naive", *TINY, f"hydra.run.dir={tmp_path / 'a_file'}")
+    assert "the run directory cannot be made" in line

@@ -121,6 +121,26 @@ def test_the_kernel_constructor_checks_its_arguments(kwargs, message):
 
 
 @pytest.mark.parametrize(
+    "indices, message",
+    [
+        ([[0], [3]], r"x1 holds task index 3, outside \[0, 3\)"),
+        ([[-1], [0]], r"x1 holds task index -1, outside \[0, 3\)"),
+        ([[0.5], [1.0]], "x1 must hold whole task indices"),
+    ],
+)
+def test_the_kernel_refuses_task_indices_it_does_not_have(indices, message):
+    kernel = SphericalCoregionalizationKernel(3)
+    good = torch.tensor([[0], [2]])
+    with pytest.raises(ValueError, match=message) as excinfo:
+        kernel(torch.tensor(indices)).to_dense()
+    _one_line(excinfo)
+    with pytest.raises(ValueError, match=message.replace("x1", "x2")):
+        kernel(good, torch.tensor(indices)).to_dense()
+    # whole floating-point indices are the long ones
+    assert torch.equal(kernel(good.double()).to_dense(), kernel(good).to_dense())
+
+
+@pytest.mark.parametrize(
     "kwargs, message",
     [
         ({"u_max": -1.0}, "u_max must be positive and finite"),

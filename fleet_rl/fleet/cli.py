@@ -3,7 +3,7 @@
 Hydra composes ``fleet_rl/conf/config.yaml`` with the overrides (``-m`` sweeps, ``hydra/launcher=joblib``
 for local parallel runs) and the results go to the Hydra run directory. A bad config (unknown
 experiment, misspelt key, wrong type, bad value) exits with status 2 and one line on stderr,
-before any compute; set ``HYDRA_FULL_ERROR=1`` for the full traceback instead.
+before any compute (in a sweep, before its first job); set ``HYDRA_FULL_ERROR=1`` for the full traceback instead.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from omegaconf.errors import OmegaConfBaseException
 from fleet_rl.errors import ConfigError, FleetRLError
 from fleet_rl.fleet.config import register_configs
 
-__all__ = ["check_command", "main", "one_line"]
+__all__ = ["check_command", "check_sweep", "main", "one_line"]
 
 _USER_FULL_ERROR = "FLEET_RL_FULL_ERROR"  # the user's HYDRA_FULL_ERROR, kept for subprocesses (joblib)
 
@@ -122,12 +122,45 @@ def _fail(err: BaseException) -> None:
     sys.exit(2)
 
 
+_MULTIRUN_FLAGS = ("-m", "--multirun")
+
+
+def check_sweep(args: list[str]) -> None:
+    """Check every job of the sweep that ``scripts/run.py -m ARGS`` would launch, before the first
+    one starts: Hydra composes each job's configuration only when it launches that job, so a bad
+    value in a later job would otherwise stop the sweep after the earlier ones have run. Checks
+    nothing unless ``args`` asks for a multirun of Hydra's basic sweeper with plain overrides
+    (any other flag, or another ``hydra/sweeper``, is left to Hydra). Writes nothing.
+
+    Raises:
+        ConfigError: one line naming the first bad job's overrides.
+    """
+    if not any(a in _MULTIRUN_FLAGS for a in args):
+        return
+    overrides = [a for a in args if a not in _MULTIRUN_FLAGS]
+    if any(a.startswith("-") or a.lstrip("+~").startswith("hydra/sweeper") for a in overrides):
+        return
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    try:
+        batches = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(overrides), None)
+    except HydraException:
+        return  # a malformed override: Hydra reports it itself
+    for job in (job for batch in batches for job in batch):
+        try:
+            check_command(job)
+        except ConfigError as err:
+            raise ConfigError(f"sweep job [{' '.join(job)}]: {err}") from None
+
+
 def main() -> None:
     """Entry point of ``fleet-rl`` and ``scripts/run.py``."""
     if _USER_FULL_ERROR not in os.environ:
         os.environ[_USER_FULL_ERROR] = os.environ.get("HYDRA_FULL_ERROR", "")
     os.environ["HYDRA_FULL_ERROR"] = "1"  # let Hydra raise config errors, to print them on one line here
     try:
+        check_sweep(sys.argv[1:])
         _app()
     except (ValueError, FleetRLError, HydraException, OmegaConfBaseException) as err:
         if os.environ.get(_USER_FULL_ERROR) == "1":

@@ -29,7 +29,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
-from fleet_rl._checks import positive, rollout_device
+from fleet_rl._checks import integer, positive, rollout_device
 from fleet_rl.errors import ConfigError, RunDirectoryError
 from fleet_rl.fleet.agents import FleetEnv
 from fleet_rl.fleet.checkpoint import (
@@ -86,14 +86,17 @@ class ExperimentPlan:
 
 
 def _need_int(value, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ConfigError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return value
+    return _as_config_error(integer, value, name, minimum=minimum)
 
 
 def _need_positive(value, name: str) -> float:
+    return _as_config_error(positive, value, name)
+
+
+def _as_config_error(check, *args, **kwargs):
+    """``check(*args, **kwargs)`` (a :mod:`fleet_rl._checks` function), its ValueError a ConfigError."""
     try:
-        return positive(value, name)
+        return check(*args, **kwargs)
     except ValueError as err:
         raise ConfigError(str(err)) from None
 

@@ -132,7 +132,8 @@ class SphericalCoregionalizationKernel(Kernel):
 
     Shapes:
         ``forward(i1 [*batch, N, 1], i2 [*batch, M, 1]) -> [*batch, N, M]`` (``[*batch, N]``
-        with ``diag=True``).
+        with ``diag=True``). The indices may be long or whole floating-point values; an index
+        outside ``[0, num_tasks)`` raises a one-line ValueError.
     """
 
     is_stationary = False
@@ -205,9 +206,22 @@ class SphericalCoregionalizationKernel(Kernel):
         psi = psi.clamp(eps * math.pi, (1 - eps) * math.pi)
         self.initialize(raw_angles=self.raw_angles_constraint.inverse_transform(psi))
 
+    def _task_indices(self, i: torch.Tensor, name: str) -> torch.Tensor:
+        """The task indices of ``i [*batch, N, k]``, its first column, as long ``[*batch, N]``, each
+        checked to be a task in ``[0, n)``."""
+        col = i[..., 0]
+        if col.is_floating_point() and not bool((col == col.round()).all()):
+            raise ValueError(f"{name} must hold whole task indices, got {brief(col)}")
+        idx = col.long()
+        if idx.numel() and bool(((idx < 0) | (idx >= self.num_tasks)).any()):
+            bad = idx[(idx < 0) | (idx >= self.num_tasks)][0].item()
+            raise ValueError(f"{name} holds task index {bad}, outside [0, {self.num_tasks}) for {self.num_tasks} tasks")
+        return idx
+
     def forward(self, i1: torch.Tensor, i2: torch.Tensor, diag: bool = False, **params) -> torch.Tensor:
-        i1 = i1.long()[..., 0]
-        i2 = i2.long()[..., 0]
+        same = i2 is i1
+        i1 = self._task_indices(i1, "x1")
+        i2 = i1 if same else self._task_indices(i2, "x2")
         mat = self.covar_matrix  # [*batch, n, n]
         batch = torch.broadcast_shapes(i1.shape[:-1], i2.shape[:-1], mat.shape[:-2])
         mat = mat.expand(*batch, self.num_tasks, self.num_tasks)
