@@ -1,6 +1,6 @@
 """Benchmarks of fleet_rl (speed and memory; not tests).
 
-python scripts/bench.py fit        # dependent-GP fit: 5 agents, 4 outputs, 1,500 samples
+python scripts/bench.py fit        # dependent-GP fit: 5 agents, 4 outputs, 1,500 samples (--subsets 1000 500)
 python scripts/bench.py moments    # moment matching and rollouts, n in {100, 400, 1600}, vs TorchRL
 python scripts/bench.py public     # DependentGP.predict_moments, one public call, vs TorchRL
 python scripts/bench.py batch      # pendulum rollouts: one start distribution against a batch of 10
@@ -30,6 +30,8 @@ from fleet_rl.models.simulate import sample_icm
 
 
 def bench_fit(args) -> None:
+    """Time ``DependentGP.fit`` on a known correlation (5 agents, 4 outputs), on all samples and,
+    with ``--subsets``, with ``fit_subset`` of each size, in the same run; with the error of ``C``."""
     from fleet_rl.memory import keep_freed_memory
 
     keep_freed_memory()
@@ -41,17 +43,20 @@ def bench_fit(args) -> None:
     d = cov.diagonal().sqrt()
     corr = cov / d[:, None] / d[None, :]
     x, y, t = sample_icm(corr, args.n // a, num_inputs=5, num_outputs=4, lengthscale=1.0, shared_inputs=False)
-    times = []
-    for _ in range(args.repeats):
-        t0 = time.perf_counter()
-        model = DependentGP(a, fit_iterations=args.iterations).fit(x, y, t)
-        times.append(time.perf_counter() - t0)
-    err = (model.correlation.detach() - corr).abs().max().item()
     print(
-        f"fit: {a} agents, 4 outputs, {x.shape[0]} samples, {args.iterations} L-BFGS iterations, "
-        f"{args.threads} threads: best {min(times):.2f} s, mean {sum(times) / len(times):.2f} s "
-        f"(target <= 30 s); max |C_hat - C| = {err:.3f}"
+        f"fit: {a} agents, 4 outputs, {x.shape[0]} samples, {args.iterations} L-BFGS iterations, {args.threads} threads"
     )
+    for subset in [None, *args.subsets]:
+        times = []
+        for _ in range(args.repeats):
+            t0 = time.perf_counter()
+            model = DependentGP(a, fit_iterations=args.iterations, fit_subset=subset).fit(x, y, t)
+            times.append(time.perf_counter() - t0)
+        err = (model.correlation.detach() - corr).abs().max().item()
+        what = "all samples" if subset is None else f"fit_subset={subset}"
+        print(
+            f"  {what:>16}: best {min(times):.2f} s, mean {sum(times) / len(times):.2f} s; max |C_hat - C| = {err:.3f}"
+        )
 
 
 def _timed(fn, repeats):
@@ -568,6 +573,7 @@ def main(argv=None) -> None:
     p.add_argument("--iterations", type=_at_least(0), default=100)
     p.add_argument("--repeats", type=_at_least(1), default=2)
     p.add_argument("--threads", type=_at_least(1), default=2)
+    p.add_argument("--subsets", type=_at_least(1), nargs="*", default=[], help="also fit with fit_subset=S")
     p.set_defaults(func=bench_fit)
     p = sub.add_parser("moments", help="time moment matching and rollouts")
     p.add_argument("--n", type=_at_least(1), nargs="+", default=[100, 400, 1600])

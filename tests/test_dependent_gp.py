@@ -255,3 +255,28 @@ def test_a_fractional_agent_index_is_refused():
     m = DependentGP(2).fit(x, y, t)
     with pytest.raises(ValueError, match="integer agent indices"):
         m.predict(x[:2], 0.5)
+
+
+def test_fit_subset_takes_an_equal_share_of_every_agent():
+    model = DependentGP(3, fit_subset=12, inducing_seed=4)
+    agents = torch.tensor([0] * 20 + [1] * 3 + [2] * 10)
+    rows = model._fit_rows(agents)
+    assert rows.shape == (12,) and torch.equal(rows, rows.sort().values) and len(set(rows.tolist())) == 12
+    assert torch.bincount(agents[rows], minlength=3).tolist() == [5, 3, 4]  # agent 1 has only 3
+    assert torch.equal(rows, DependentGP(3, fit_subset=12, inducing_seed=4)._fit_rows(agents))  # seeded
+    assert DependentGP(3, fit_subset=33)._fit_rows(agents) is None  # no more samples than the subset: all
+
+
+def test_a_subset_fit_keeps_every_sample_with_the_hyperparameters_of_the_subset():
+    x, y, t = icm_data(0.7, n=60, outputs=2)
+    model = DependentGP(2, fit_subset=50).fit(x, y, t)
+    rows = model._fit_rows(t)
+    alone = DependentGP(2).fit(x[rows], y[rows], t[rows])
+    assert model.train_inputs.shape[0] == x.shape[0]
+    for name in ("lengthscales", "signal_variances", "noise_variances", "correlation"):
+        assert torch.equal(getattr(model, name), getattr(alone, name)), name
+    # conditioned on all samples: the posterior mean at the training inputs is that of the full data
+    mean, _ = model.predict(x + 0.1, t)
+    full = DependentGP(2).set_data(x, y, t)
+    full._require_data().load_state_dict(alone._require_data().state_dict())
+    torch.testing.assert_close(mean, full.predict(x + 0.1, t)[0], rtol=0, atol=0)

@@ -110,6 +110,7 @@ class ModelConfig:
     num_inducing: int = _GP["num_inducing"].default
     inducing_seed: int = _GP["inducing_seed"].default
     inducing_jitter: float = _GP["inducing_jitter"].default  # ridge on K_mm relative to the signal variance
+    fit_subset: int | None = _GP["fit_subset"].default  # fit on at most this many samples (null: all)
 
 
 @dataclass

@@ -113,6 +113,11 @@ class DependentGP(torch.nn.Module):
             pilco-matlab does for ``n > 300``. The inducing inputs are a random subset (seeded by
             ``inducing_seed``) of the training inputs with their agent labels; the hyperparameters
             are those of the exact marginal-likelihood fit.
+        fit_subset: maximise the marginal likelihood on at most this many samples (``None``: on
+            all of them, as pilco-matlab does), an equal share of every agent's (all of an agent's
+            that has fewer), drawn at random, seeded by ``inducing_seed``; the model is then
+            conditioned on all the samples with the hyperparameters found. The fit's cost is
+            ``O(fit_subset^3)`` instead of ``O(n^3)``, which keeps a large fleet's fit bounded.
         inducing_jitter: ridge added to the inducing inputs' kernel matrix, relative to each
             output's signal variance: ``K_mm + inducing_jitter * alpha_e^2 I`` (pilco-matlab's FITC
             adds an absolute ``1e-6``). Without it ``K_mm`` of a smooth output (long lengthscales,
@@ -144,6 +149,7 @@ class DependentGP(torch.nn.Module):
         num_inducing: int = 300,
         inducing_seed: int = 0,
         inducing_jitter: float = 1e-8,
+        fit_subset: int | None = None,
     ):
         super().__init__()
         num_agents = integer(num_agents, "num_agents", minimum=1)
@@ -168,6 +174,7 @@ class DependentGP(torch.nn.Module):
         self._initial_correlation = initial_correlation
         _check_fitc(sparse_threshold, num_inducing, inducing_seed, inducing_jitter)
         self._fitc = (sparse_threshold, int(num_inducing), int(inducing_seed), float(inducing_jitter))
+        self.fit_subset = None if fit_subset is None else integer(fit_subset, "fit_subset", minimum=1)
         self._sparse: Posterior | None = None
         self._inducing: torch.Tensor | None = None
         self._gp: _BatchedExactGP | None = None
@@ -469,10 +476,37 @@ class DependentGP(torch.nn.Module):
         Returns:
             ``self``.
         """
-        self.set_data(inputs, targets, agents)
-        fit_marginal_likelihood(self, self.fit_iterations)
+        x, y, t = self._check_data(inputs, targets, agents)
+        rows = self._fit_rows(t)
+        if rows is None:
+            self.set_data(x, y, t)
+            fit_marginal_likelihood(self, self.fit_iterations)
+        else:  # fit on the subset, then condition on everything with the hyperparameters found
+            self.set_data(x[rows], y[rows], t[rows])
+            fit_marginal_likelihood(self, self.fit_iterations)
+            fitted = self._require_data().state_dict()
+            self.set_data(x, y, t)
+            self._require_data().load_state_dict(fitted)
         self._invalidate()
         return self
+
+    def _fit_rows(self, agents: torch.Tensor) -> torch.Tensor | None:
+        """The ``[fit_subset]`` sample indices (ascending) that the fit uses, or ``None`` for all.
+
+        Every agent's samples are put in a random order (seeded by ``inducing_seed``), and the
+        samples are taken by their rank in that order, round after round over the agents, so
+        that every agent gets an equal share unless it has fewer samples.
+        """
+        n = agents.shape[0]
+        if self.fit_subset is None or n <= self.fit_subset:
+            return None
+        order = torch.randperm(n, generator=torch.Generator().manual_seed(self.inducing_seed))
+        rank = torch.empty(n, dtype=torch.long)
+        for a in agents.unique():
+            mine = order[agents[order] == a]
+            rank[mine] = torch.arange(mine.shape[0])
+        key = rank * self.num_agents + agents  # round by round, agent by agent
+        return key.argsort(stable=True)[: self.fit_subset].sort().values
 
     # ------------------------------------------------------------------ prediction
     def posterior(self) -> Posterior:

@@ -8,6 +8,9 @@ defaults:
   - /strategy: dependent
   - override /env: pendulum
 
+model:
+  fit_subset: 1000   # hyperparameters fitted on at most 1000 samples, shared equally by the members
+
 experiment:
   name: fleet
   learners: null
