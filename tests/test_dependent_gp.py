@@ -265,6 +265,8 @@ def test_fit_subset_takes_an_equal_share_of_every_agent():
     assert torch.bincount(agents[rows], minlength=3).tolist() == [5, 3, 4]  # agent 1 has only 3
     assert torch.equal(rows, DependentGP(3, fit_subset=12, inducing_seed=4)._fit_rows(agents))  # seeded
     assert DependentGP(3, fit_subset=33)._fit_rows(agents) is None  # no more samples than the subset: all
+    with pytest.raises(ValueError, match="fit_subset must be an integer >= 3"):
+        DependentGP(3, fit_subset=2)  # some agent would be left out of the fit
 
 
 def test_a_subset_fit_keeps_every_sample_with_the_hyperparameters_of_the_subset():

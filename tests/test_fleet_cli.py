@@ -18,7 +18,7 @@ import pandas as pd
 import pytest
 import torch
 
-from fleet_rl.errors import RunDirectoryError
+from fleet_rl.errors import ConfigError, RunDirectoryError
 from fleet_rl.fleet.checkpoint import FORMAT, load_samples
 from fleet_rl.fleet.results import CORRELATION_COLUMNS, EPISODE_COLUMNS
 
@@ -379,6 +379,15 @@ def test_a_sweep_with_one_bad_job_starts_none(tmp_path):
     )
     assert "sweep job [+experiment=naive optim.method=bfgs" in line and "'bfgs'" in line
     assert not sweep_dir.exists()  # the good job did not start either
+
+
+def test_a_sweep_is_checked_as_its_jobs_will_run():
+    from fleet_rl.fleet.cli import check_sweep
+
+    # the default cache_dir resolves ${hydra:runtime.cwd}, as it does in a running job
+    check_sweep(["-m", "+experiment=most_similar,all_agents", "seed=0,5", "hydra/launcher=joblib"])
+    with pytest.raises(ConfigError, match=r"sweep job \[\+experiment=most_similar seed=0 trials=0\]: trials must"):
+        check_sweep(["-m", "+experiment=most_similar,all_agents", "seed=range(0,2)", "trials=1,0"])
 
 
 def test_a_run_directory_that_is_a_file_gets_one_line(tmp_path):

@@ -16,7 +16,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.errors import HydraException
 from hydra.types import RunMode
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 from omegaconf.errors import OmegaConfBaseException
 
 from fleet_rl.errors import ConfigError, FleetRLError
@@ -96,12 +96,20 @@ def check_command(overrides: list[str]) -> None:
     from fleet_rl.fleet.runner import build_plan
 
     task = [o for o in overrides if not o.lstrip("+~").startswith("hydra.")]
+    hydra_config = HydraConfig.instance()
+    before = hydra_config.cfg
     try:
         with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-            cfg = compose("config", overrides=task)
+            cfg = compose("config", overrides=task, return_hydra_config=True)
+        # values such as the default cache_dir resolve ${hydra:runtime.cwd}, as in a running job
+        hydra_config.set_config(cfg)
+        with open_dict(cfg):
+            del cfg["hydra"]
         build_plan(cfg).close()
     except (ValueError, FleetRLError, HydraException, OmegaConfBaseException) as err:
         raise ConfigError(one_line(err)) from None
+    finally:
+        hydra_config.cfg = before
 
 
 def one_line(err: BaseException) -> str:
@@ -130,7 +138,8 @@ def check_sweep(args: list[str]) -> None:
     one starts: Hydra composes each job's configuration only when it launches that job, so a bad
     value in a later job would otherwise stop the sweep after the earlier ones have run. Checks
     nothing unless ``args`` asks for a multirun of Hydra's basic sweeper with plain overrides
-    (any other flag, or another ``hydra/sweeper``, is left to Hydra). Writes nothing.
+    (any other flag, another ``hydra/sweeper``, ``hydra.sweeper.params`` and ``glob(...)``
+    sweeps, which need Hydra's config loader, are left to Hydra). Writes nothing.
 
     Raises:
         ConfigError: one line naming the first bad job's overrides.

@@ -111,11 +111,12 @@ class DependentGP(torch.nn.Module):
         sparse_threshold, num_inducing: moment matching uses the FITC approximation with
             ``num_inducing`` inducing inputs when ``n > sparse_threshold`` (``None``: never), as
             pilco-matlab does for ``n > 300``. The inducing inputs are a random subset (seeded by
-            ``inducing_seed``) of the training inputs with their agent labels; the hyperparameters
+            ``inducing_seed``, which also draws ``fit_subset``'s samples) of the training inputs
+            with their agent labels; the hyperparameters
             are those of the exact marginal-likelihood fit.
         fit_subset: maximise the marginal likelihood on at most this many samples (``None``: on
-            all of them, as pilco-matlab does), an equal share of every agent's (all of an agent's
-            that has fewer), drawn at random, seeded by ``inducing_seed``; the model is then
+            all of them, as pilco-matlab does; at least ``num_agents``), an equal share of every
+            agent's (all of an agent's that has fewer), drawn at random, seeded by ``inducing_seed``; the model is then
             conditioned on all the samples with the hyperparameters found. The fit's cost is
             ``O(fit_subset^3)`` instead of ``O(n^3)``, which keeps a large fleet's fit bounded.
         inducing_jitter: ridge added to the inducing inputs' kernel matrix, relative to each
@@ -174,7 +175,7 @@ class DependentGP(torch.nn.Module):
         self._initial_correlation = initial_correlation
         _check_fitc(sparse_threshold, num_inducing, inducing_seed, inducing_jitter)
         self._fitc = (sparse_threshold, int(num_inducing), int(inducing_seed), float(inducing_jitter))
-        self.fit_subset = None if fit_subset is None else integer(fit_subset, "fit_subset", minimum=1)
+        self.fit_subset = None if fit_subset is None else integer(fit_subset, "fit_subset", minimum=num_agents)
         self._sparse: Posterior | None = None
         self._inducing: torch.Tensor | None = None
         self._gp: _BatchedExactGP | None = None
@@ -282,7 +283,7 @@ class DependentGP(torch.nn.Module):
 
     @property
     def inducing_seed(self) -> int:
-        """Seed of FITC's random subset of inducing inputs."""
+        """Seed of FITC's random subset of inducing inputs (and of the fit's, ``fit_subset``)."""
         return self._fitc[2]
 
     @property
