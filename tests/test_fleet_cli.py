@@ -109,7 +109,8 @@ def runs(tmp_path_factory):
     def chain(cmds):
         for name, cmd in cmds:
             t0 = time.perf_counter()
-            results[name] = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True, timeout=300)
+            # a bound against a hung run, not a timing: a first torch.compile on a loaded machine takes minutes
+            results[name] = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True, timeout=900)
             print(f"{name}: {time.perf_counter() - t0:.1f} s")
 
     with ThreadPoolExecutor(max_workers=2) as pool:
