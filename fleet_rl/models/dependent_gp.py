@@ -112,13 +112,14 @@ class DependentGP(torch.nn.Module):
             ``num_inducing`` inducing inputs when ``n > sparse_threshold`` (``None``: never), as
             pilco-matlab does for ``n > 300``. The inducing inputs are a random subset (seeded by
             ``inducing_seed``, which also draws ``fit_subset``'s samples) of the training inputs
-            with their agent labels; the hyperparameters
-            are those of the exact marginal-likelihood fit.
+            with their agent labels; the hyperparameters are those of the exact
+            marginal-likelihood fit.
         fit_subset: maximise the marginal likelihood on at most this many samples (``None``: on
             all of them, as pilco-matlab does; at least ``num_agents``), an equal share of every
-            agent's (all of an agent's that has fewer), drawn at random, seeded by ``inducing_seed``; the model is then
-            conditioned on all the samples with the hyperparameters found. The fit's cost is
-            ``O(fit_subset^3)`` instead of ``O(n^3)``, which keeps a large fleet's fit bounded.
+            agent's (all of an agent's that has fewer), drawn at random, seeded by
+            ``inducing_seed``; the model is then conditioned on all the samples with the
+            hyperparameters found. The fit's cost is ``O(fit_subset^3)`` instead of ``O(n^3)``,
+            which keeps a large fleet's fit bounded.
         inducing_jitter: ridge added to the inducing inputs' kernel matrix, relative to each
             output's signal variance: ``K_mm + inducing_jitter * alpha_e^2 I`` (pilco-matlab's FITC
             adds an absolute ``1e-6``). Without it ``K_mm`` of a smooth output (long lengthscales,
