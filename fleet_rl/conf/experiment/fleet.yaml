@@ -10,6 +10,7 @@ defaults:
 
 model:
   fit_subset: 1000   # hyperparameters fitted on at most 1000 samples, shared equally by the members
+  num_inducing: 150  # FITC's inducing inputs above 300 samples: a third of the rollout cost of 300 (docs/usage.md)
 
 experiment:
   name: fleet
