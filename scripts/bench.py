@@ -556,21 +556,23 @@ def bench_inducing(args) -> None:
     ``M`` of ``--m``, and every found policy's expected return under the exact GP, under each ``M``
     and under two more inducing subsets of the largest ``M``; then its return in the member's
     environment (5 starts). The data are the first trial's samples of a finished ``+experiment=fleet``
-    run (``--run``), the model the dependent GP over every member, fitted as the run fits it."""
+    run (``--run``), the model the dependent GP over every member, fitted as the run fits it (the
+    run's own configuration, ``.hydra/config.yaml``)."""
     import numpy as np
-    from hydra import compose, initialize_config_dir
     from hydra.utils import instantiate
+    from omegaconf import OmegaConf
 
     from fleet_rl.fleet.agents import make_fleet_env
     from fleet_rl.fleet.checkpoint import load_samples
-    from fleet_rl.fleet.cli import CONFIG_DIR
     from fleet_rl.fleet.runner import fleet_members
     from fleet_rl.pilco.loop import run_episode, transitions
     from fleet_rl.pilco.search import expected_return, optimise_with_restarts
 
     torch.set_num_threads(args.threads)
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
-        cfg = compose("config", overrides=["+experiment=fleet", *args.overrides])
+    saved = Path(args.run) / ".hydra" / "config.yaml"
+    if not saved.is_file():
+        raise SystemExit(f"bench.py inducing: no {saved}: --run must be a run directory of scripts/run.py")
+    cfg = OmegaConf.load(saved)
     members = fleet_members(cfg)
     fleet = make_fleet_env(cfg.env.name, members, cfg.env.get("common"))
     episodes = load_samples(args.run)[0]["episodes"]
@@ -721,7 +723,6 @@ def main(argv=None) -> None:
     p.add_argument("--agents", type=_at_least(0), nargs="+", default=[0, 7], help="members to search for")
     p.add_argument("--m", type=_at_least(1), nargs="+", default=[300, 150, 100], help="inducing-input counts")
     p.add_argument("--threads", type=_at_least(1), default=1)
-    p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="the run's own overrides")
     p.set_defaults(func=bench_inducing)
     args = parser.parse_args(argv)
     args.func(args)

@@ -56,7 +56,7 @@ def test_bench_inducing_searches_through_each_inducing_count(tmp_path):
     tiny += ["model.fit_iterations=3", "threads=1", "progress=false"]
     run = [sys.executable, str(BENCH.parent / "run.py"), "+experiment=fleet", *tiny, f"hydra.run.dir={tmp_path}"]
     subprocess.run(run, capture_output=True, text=True, check=True, timeout=900)
-    out = _bench("inducing", *tiny, "--run", str(tmp_path), "--agents", "0", "2", "--m", "5", "3").stdout
+    out = _bench("inducing", "--run", str(tmp_path), "--agents", "0", "2", "--m", "5", "3").stdout
     value = rf"-?{NUMBER}"
     for member in (0, 2):
         for m in (5, 3):
