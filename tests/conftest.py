@@ -1,4 +1,5 @@
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -17,6 +18,8 @@ def reference_vectors(section: str) -> dict:
 
 
 torch.set_default_dtype(torch.float64)
+if "PYTEST_XDIST_WORKER_COUNT" in os.environ:  # the cores shared among pytest-xdist's workers
+    torch.set_num_threads(max(1, (os.cpu_count() or 1) // int(os.environ["PYTEST_XDIST_WORKER_COUNT"])))
 
 
 def pytest_report_header(config) -> str:

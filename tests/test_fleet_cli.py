@@ -45,7 +45,6 @@ def _chains(tmp: Path) -> dict[str, list[tuple[str, list[str]]]]:
     similar = ["+experiment=most_similar", *TINY, *PRETRAIN, cache]
     compiled = [*dep, "optim.compile=true"]
     return {
-        "compiled": [run("compiled", *compiled)],
         "compiled_killed": [
             run("compiled_killed", *compiled, "stop_after_episode=1"),
             run("compiled_resumed", *compiled, dir_name="compiled_killed"),
@@ -214,7 +213,6 @@ def test_same_seed_gives_identical_episodes(runs):
     [
         ("sweep_killed", "sweep", 0),
         ("similar_killed", "most_similar", 0),
-        ("compiled_killed", "compiled", 1),
         ("lockstep_killed", "lockstep", 1),
     ],
 )
@@ -227,11 +225,15 @@ def test_killed_run_resumes_to_the_uninterrupted_rows(runs, killed, reference, e
     pd.testing.assert_frame_equal(a.drop(columns=TIMINGS), b.drop(columns=TIMINGS))
 
 
-def test_compiled_rollouts_give_the_eager_rows(runs):
-    """``optim.compile=true`` runs the same search: the first learned episode's rows agree with the
-    eager run's to 1e-6 (each rollout to rounding; the search and the real episode amplify that,
-    and the next episode's data and fit amplify it further, so later rows only agree in kind)."""
-    a, b = _episodes(_ok(runs, "compiled")), _episodes(_ok(runs, "dependent_gp"))
+def test_compiled_rollouts_give_the_eager_rows_and_resume(runs):
+    """``optim.compile=true`` runs the same search, and a compiled run killed after its first learned
+    episode resumes: its rows agree with the uninterrupted eager run's, the first learned episode's
+    to 1e-6 (each rollout to rounding; the search and the real episode amplify that, and the next
+    episode's data and fit amplify it further, so later rows only agree in kind)."""
+    assert "stopping after episode 1" in runs[1]["compiled_killed"].stdout
+    assert "resuming" in runs[1]["compiled_resumed"].stdout
+    _ok(runs, "compiled_resumed")
+    a, b = _episodes(_ok(runs, "compiled_killed")), _episodes(_ok(runs, "dependent_gp"))
     numeric = ["return", "predicted_return", "correlation"]
     pd.testing.assert_frame_equal(a.drop(columns=TIMINGS + numeric), b.drop(columns=TIMINGS + numeric))
     first = a["episode"] <= 1

@@ -15,38 +15,48 @@ What each experiment is: ``docs/design.md``, "Experiments".
 * :mod:`~fleet_rl.fleet.reproduce`, :mod:`~fleet_rl.fleet.claims`, :mod:`~fleet_rl.fleet.provenance`: the whole
   paper in one command and its generated claims report;
 * :mod:`~fleet_rl.fleet.cli`: the ``fleet-rl`` command line.
+
+The names below are imported on first use (PEP 562), so that the command line, which needs only the
+runner, does not load scipy and matplotlib, which only the reports and figures use.
 """
 
-from fleet_rl.fleet.agents import FleetEnv, make_fleet_env  # noqa: E402
-from fleet_rl.fleet.claims import claims_report  # noqa: E402
-from fleet_rl.fleet.collect import collect  # noqa: E402
-from fleet_rl.fleet.config import EXPERIMENTS, Config, DataSharing, Policies  # noqa: E402
-from fleet_rl.fleet.fleet_report import fleet_report  # noqa: E402
-from fleet_rl.fleet.guard import guard_shares, heldout_log_likelihood  # noqa: E402
-from fleet_rl.fleet.plots import make_figures  # noqa: E402
-from fleet_rl.fleet.reproduce import reproduce  # noqa: E402
-from fleet_rl.fleet.results import read_episodes  # noqa: E402
-from fleet_rl.fleet.runner import build_plan, run_experiment  # noqa: E402
-from fleet_rl.fleet.trial import Seeding, Trial, TrialSetup  # noqa: E402
+from __future__ import annotations
 
-__all__ = [
-    "EXPERIMENTS",
-    "Config",
-    "DataSharing",
-    "FleetEnv",
-    "Policies",
-    "Seeding",
-    "Trial",
-    "TrialSetup",
-    "build_plan",
-    "claims_report",
-    "collect",
-    "fleet_report",
-    "guard_shares",
-    "heldout_log_likelihood",
-    "make_figures",
-    "make_fleet_env",
-    "read_episodes",
-    "reproduce",
-    "run_experiment",
-]
+import importlib
+
+_EXPORTS = {
+    "EXPERIMENTS": "config",
+    "Config": "config",
+    "DataSharing": "config",
+    "FleetEnv": "agents",
+    "Policies": "config",
+    "Seeding": "trial",
+    "Trial": "trial",
+    "TrialSetup": "trial",
+    "build_plan": "runner",
+    "claims_report": "claims",
+    "collect": "collect",
+    "fleet_report": "fleet_report",
+    "guard_shares": "guard",
+    "heldout_log_likelihood": "guard",
+    "make_figures": "plots",
+    "make_fleet_env": "agents",
+    "read_episodes": "results",
+    "reproduce": "reproduce",
+    "run_experiment": "runner",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    """Import an exported name's module on first access."""
+    if name not in _EXPORTS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))
