@@ -18,8 +18,7 @@ import torch
 
 from fleet_rl import DependentGP, make_fleet
 from fleet_rl.fleet import make_fleet_env
-from fleet_rl.pilco import pilco
-from fleet_rl.pilco.loop import run_episode, transitions
+from fleet_rl.pilco import pilco, run_episode, transitions
 
 MEMBERS = [{"mass": 0.8}, {"mass": 1.0, "length": 1.2}, {"mass": 1.6}]
 

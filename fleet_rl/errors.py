@@ -9,7 +9,9 @@
 * :class:`NumericalError` (also a ``FloatingPointError``): a computation whose result is not finite
   or not valid; :class:`~fleet_rl.models.exact_mll.CholeskyError` (a kernel matrix that stays
   indefinite after the bounded jitter) and :class:`~fleet_rl.models.moments.MomentMatchingError`
-  (with :class:`~fleet_rl.pilco.rollout.RolloutError`) are its subclasses.
+  (with :class:`~fleet_rl.pilco.rollout.RolloutError`) are its subclasses;
+* :class:`RunFailedError` (also a ``RuntimeError``): a run that a driver (``scripts/reproduce.py``,
+  ``scripts/fleet.py``) started exited with an error; its log is named.
 
 Bad argument values of the library's functions and classes (a negative mass, a wrong shape) stay
 ``ValueError``, as in the Python standard library.
@@ -17,7 +19,7 @@ Bad argument values of the library's functions and classes (a negative mass, a w
 
 from __future__ import annotations
 
-__all__ = ["FleetRLError", "ConfigError", "RunDirectoryError", "NumericalError"]
+__all__ = ["FleetRLError", "ConfigError", "RunDirectoryError", "NumericalError", "RunFailedError"]
 
 
 class FleetRLError(Exception):
@@ -34,3 +36,7 @@ class RunDirectoryError(FleetRLError):
 
 class NumericalError(FleetRLError, FloatingPointError):
     """A result that is not finite or not valid (an indefinite matrix, a NaN moment)."""
+
+
+class RunFailedError(FleetRLError, RuntimeError):
+    """A run that a driver started as a subprocess exited with an error."""

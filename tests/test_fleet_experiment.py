@@ -19,7 +19,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from fleet_rl.fleet.cli import CONFIG_DIR
-from fleet_rl.fleet.fleet_report import _claims_scale
+from fleet_rl.fleet.fleet_report import STRATEGIES, _claims_scale
 from fleet_rl.fleet.guard import guard_shares, heldout_log_likelihood, holdout_split
 from fleet_rl.fleet.runner import fleet_members
 from fleet_rl.fleet.sharing import top_partners
@@ -27,7 +27,6 @@ from fleet_rl.models import DependentGP
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN = [sys.executable, str(ROOT / "scripts" / "run.py")]
-STRATEGIES = ["independent", "pooled", "dependent", "top_k", "guarded"]
 TINY = [
     "fleet.size=3",
     "fleet.top_k=1",

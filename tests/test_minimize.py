@@ -5,6 +5,7 @@ import math
 import pytest
 import torch
 
+from fleet_rl.errors import NumericalError
 from fleet_rl.pilco.minimize import EvaluationFailed, _cubic_minimiser, bfgs_minimize
 
 
@@ -59,7 +60,7 @@ def test_failed_evaluations_halve_the_step_and_a_broken_start_raises():
 
     x, f = bfgs_minimize(walled, torch.tensor([-1.2, 1.0], dtype=torch.float64), 100)
     assert x[0] <= 0.5 and f < 0.27  # the constrained minimum is 0.25 at (0.5, 0.25)
-    with pytest.raises(ValueError, match="not finite"):
+    with pytest.raises(NumericalError, match="not finite"):
         bfgs_minimize(lambda x: (float("nan"), x), torch.zeros(2, dtype=torch.float64), 5)
 
 

@@ -34,7 +34,7 @@ from fleet_rl.envs.fleet import EnvName
 from fleet_rl.models.dependent_gp import Coupling, DependentGP
 from fleet_rl.pilco.loop import make_policy
 from fleet_rl.pilco.policy import PolicyForm, Squash
-from fleet_rl.pilco.search import Method
+from fleet_rl.pilco.search import Method, optimise_policy, optimise_with_restarts
 
 __all__ = [
     "Config",
@@ -91,6 +91,8 @@ class EnvConfig:
 
 _GP = inspect.signature(DependentGP).parameters
 _POLICY = inspect.signature(make_policy).parameters
+_SEARCH = inspect.signature(optimise_policy).parameters
+_RESTARTS = inspect.signature(optimise_with_restarts).parameters
 
 
 @dataclass
@@ -128,17 +130,18 @@ class PolicyConfig:
 
 @dataclass
 class OptimConfig:
-    """Policy search (:func:`fleet_rl.pilco.search.optimise_policy`)."""
+    """Policy search (:func:`fleet_rl.pilco.search.optimise_with_restarts` around
+    :func:`~fleet_rl.pilco.search.optimise_policy`); every default but ``restarts`` is theirs."""
 
-    method: Method = Method.lbfgs
-    iterations: int = 75  # L-BFGS iterations; line searches for method=minimize; Adam steps
-    lr: float = 0.01
+    method: Method = Method(_SEARCH["method"].default)
+    iterations: int = _SEARCH["iterations"].default  # L-BFGS iterations; line searches for minimize; Adam steps
+    lr: float = _SEARCH["lr"].default
     restarts: int = 3  # fresh policies tried when a search ends on the plateau or its start cannot be rolled out
-    plateau: float = 0.01  # the expected return below which a search counts as stuck
-    unit_steps: bool = False  # L-BFGS line searches start at the full step after the first
+    plateau: float = _RESTARTS["plateau"].default  # the expected return below which a search counts as stuck
+    unit_steps: bool = _SEARCH["unit_steps"].default  # L-BFGS line searches start at the full step after the first
     # torch.compile the rollout steps: faster per step after a one-off compile, equal to eager to rounding;
     # opt-in: on a whole trial its compile time is not repaid (docs/benchmarks.md, "Lockstep trials, measured")
-    compile: bool = False
+    compile: bool = _SEARCH["compile"].default
 
 
 @dataclass

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from fleet_rl.errors import RunDirectoryError
 from fleet_rl.fleet.cli import check_command
 from fleet_rl.fleet.fleet_report import STRATEGIES, fleet_report
 from fleet_rl.fleet.reproduce import run_command, run_commands, timed_record
@@ -43,7 +44,8 @@ def run_fleet(
     Raises:
         ValueError: a bad argument (before anything runs).
         ConfigError: a bad override (before anything is written).
-        RuntimeError: a run failed (its log is named).
+        RunDirectoryError: ``out`` is a file.
+        RunFailedError: a run failed (its log is named).
     """
     strategies = list(STRATEGIES) if strategies is None else list(strategies)
     if trials < 1 or jobs < 1:
@@ -53,7 +55,7 @@ def run_fleet(
         raise ValueError(f"unknown strategy {unknown or strategies}: choose from {list(STRATEGIES)}")
     out = Path(out).resolve()
     if out.exists() and not out.is_dir():
-        raise ValueError(f"{out} is a file, not an output directory")
+        raise RunDirectoryError(f"{out} is a file, not an output directory")
     if bench_csv is not None and not Path(bench_csv).is_file():
         raise ValueError(f"no such benchmark CSV: {bench_csv}")
     commands = {

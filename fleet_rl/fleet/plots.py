@@ -19,6 +19,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 from scipy import stats
 
+from fleet_rl.errors import RunDirectoryError
 from fleet_rl.fleet.results import (
     CORRELATION_COLUMNS,
     CORRELATIONS_CSV,
@@ -248,7 +249,12 @@ def summary(results: str | Path) -> str:
 
 
 def make_figures(results: str | Path) -> list[Path]:
-    """Draw the figures whose CSVs exist in ``results``; return their paths."""
+    """Draw the figures whose CSVs exist in ``results``; return their paths.
+
+    Raises:
+        RunDirectoryError: ``results`` holds none of the collected CSVs, or one of them cannot be
+            read (before any figure is drawn).
+    """
     results = Path(results)
     tables = {}  # every CSV is read and checked before any figure is drawn
     for env in FIGURES:
@@ -258,7 +264,7 @@ def make_figures(results: str | Path) -> list[Path]:
     if (results / CORRELATIONS_CSV).exists():
         tables["correlations"] = read_table(results / CORRELATIONS_CSV, CORRELATION_COLUMNS)
     if not tables:
-        raise ValueError(f"no collected results in {results}: run scripts/collect.py first")
+        raise RunDirectoryError(f"no collected results in {results}: run scripts/collect.py first")
     out = []
     for env, (name, experiments, title) in FIGURES.items():
         if env in tables:

@@ -39,7 +39,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from fleet_rl.errors import RunDirectoryError
+from fleet_rl.errors import RunDirectoryError, RunFailedError
 from fleet_rl.fleet.claims import claims_report
 from fleet_rl.fleet.cli import check_command
 from fleet_rl.fleet.collect import collect, run_finished
@@ -178,7 +178,7 @@ def run_commands(
                 if proc.returncode != 0:
                     log_file = logs / _log_name(name)
                     tail = log_file.read_text().strip().splitlines()[-1:] or ["(no output)"]
-                    raise RuntimeError(f"{name} failed (exit {proc.returncode}): {tail[0]} (log: {log_file})")
+                    raise RunFailedError(f"{name} failed (exit {proc.returncode}): {tail[0]} (log: {log_file})")
     finally:
         for proc, fh in running.values():  # stopped or failed: the others end too (they resume later)
             proc.terminate()
@@ -221,7 +221,8 @@ def reproduce(
         ConfigError: a bad override, or one that does not fit an experiment (before anything is written).
         RunDirectoryError: an unfinished run was started by another code version (before anything
             runs), unless ``mixed_versions``.
-        RuntimeError: an experiment failed (its log is named).
+        RunDirectoryError: ``out`` is a file.
+        RunFailedError: an experiment failed (its log is named).
     """
     if trials < 1 or jobs < 1:
         raise ValueError(f"trials and jobs must be at least 1, got trials={trials}, jobs={jobs}")
@@ -235,7 +236,7 @@ def reproduce(
         raise ValueError(f"unknown experiment(s) {bad}: choose from {sorted(EXPERIMENTS)}")
     out = Path(out).resolve()
     if out.exists() and not out.is_dir():
-        raise ValueError(f"{out} is a file, not an output directory")
+        raise RunDirectoryError(f"{out} is a file, not an output directory")
     commands, keys = {}, {}
     for fig in figures:
         keys[fig] = []

@@ -25,6 +25,7 @@ import math
 import torch
 
 from fleet_rl._checks import finite_grads, reject_trial_point
+from fleet_rl.errors import NumericalError
 from fleet_rl.models.exact_mll import CholeskyError
 
 __all__ = ["fit_marginal_likelihood"]
@@ -35,7 +36,7 @@ def fit_marginal_likelihood(model, iterations: int):
     iterations, in place, leaving it at the best point seen; returns ``model``.
 
     Raises:
-        FloatingPointError, CholeskyError: the likelihood or its gradient is not finite at the
+        NumericalError (a FloatingPointError), CholeskyError: the likelihood or its gradient is not finite at the
             starting point itself.
     """
     gp = model._require_data()
@@ -49,10 +50,10 @@ def fit_marginal_likelihood(model, iterations: int):
         try:
             loss = (-model.marginal_log_likelihood() + model.penalty()) / n
             if not torch.isfinite(loss):
-                raise FloatingPointError("marginal likelihood became non-finite during the fit")
+                raise NumericalError("marginal likelihood became non-finite during the fit")
             loss.backward()
             if not finite_grads(params):
-                raise FloatingPointError("non-finite marginal-likelihood gradient during the fit")
+                raise NumericalError("non-finite marginal-likelihood gradient during the fit")
         except (FloatingPointError, CholeskyError):
             if best["state"] is None:
                 raise  # the starting point itself is broken: say so

@@ -39,7 +39,6 @@ from fleet_rl.errors import NumericalError
 __all__ = [
     "PredictiveTerms",
     "moment_match",
-    "prepare",
     "stack_terms",
     "q_block_elements",
     "MomentMatchingError",

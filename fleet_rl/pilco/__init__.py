@@ -6,7 +6,7 @@ References:
 """
 
 from fleet_rl.pilco.lockstep import lockstep_map
-from fleet_rl.pilco.loop import Episode, make_policy, pilco
+from fleet_rl.pilco.loop import Episode, make_policy, pilco, run_episode, transitions
 from fleet_rl.pilco.policy import PolicyForm, RBFPolicy, Squash
 from fleet_rl.pilco.rollout import RolloutError, TaskSpec, rollout
 from fleet_rl.pilco.search import Method, expected_return, optimise_policy, optimise_with_restarts
@@ -26,4 +26,6 @@ __all__ = [
     "optimise_with_restarts",
     "pilco",
     "rollout",
+    "run_episode",
+    "transitions",
 ]

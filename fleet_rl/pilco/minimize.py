@@ -33,6 +33,8 @@ from dataclasses import dataclass
 
 import torch
 
+from fleet_rl.errors import NumericalError
+
 __all__ = ["bfgs_minimize", "EvaluationFailed"]
 
 SIGMA = 0.5  # curvature condition |f'(a)| <= SIGMA |f'(0)|
@@ -154,10 +156,13 @@ def bfgs_minimize(
     Returns:
         ``(x [P], f)``: where the last line search ended (``f <= f(x0)``; after a failed line
         search that point need not satisfy the Wolfe–Powell conditions, as in ``minimize.m``).
+
+    Raises:
+        NumericalError: ``fun`` or its gradient is not finite at ``x0``.
     """
     f, g = fun(x0)
     if not (math.isfinite(f) and bool(torch.isfinite(g).all())):
-        raise ValueError("the objective is not finite at the starting point")
+        raise NumericalError("the objective is not finite at the starting point")
     x = x0.clone()
     h = torch.eye(x.numel(), dtype=x.dtype)
     r = -g
