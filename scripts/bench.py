@@ -7,7 +7,6 @@ python scripts/bench.py batch      # pendulum rollouts: one start distribution a
 python scripts/bench.py device     # lockstep policy-search rollouts on the CPU against device=cuda
 python scripts/bench.py trial      # target-only PILCO, 10 seeds: one lockstep process against 10 runs
 python scripts/bench.py fleet      # +experiment=fleet, N = 1 ... 32 members: wall time per episode, peak memory
-python scripts/bench.py inducing --run DIR   # a fleet run's policy searches through FITC of M = 300, 150, 100
 
 Each n of ``moments`` runs in a fresh process, so the peak memory it prints belongs to that n alone
 (the resident set of the process, libraries included; the imports alone are printed first), and
@@ -551,84 +550,6 @@ def bench_fleet(args) -> None:
                     pd.DataFrame(rows).to_csv(args.csv, index=False)
 
 
-def bench_inducing(args) -> None:
-    """FITC's inducing-input count on a fleet's own data: policy searches through FITC with each
-    ``M`` of ``--m``, and every found policy's expected return under the exact GP, under each ``M``
-    and under two more inducing subsets of the largest ``M``; then its return in the member's
-    environment (5 starts). The data are the first trial's samples of a finished ``+experiment=fleet``
-    run (``--run``), the model the dependent GP over every member, fitted as the run fits it (the
-    run's own configuration, ``.hydra/config.yaml``)."""
-    import numpy as np
-    from hydra.utils import instantiate
-    from omegaconf import OmegaConf
-
-    from fleet_rl.fleet.agents import make_fleet_env
-    from fleet_rl.fleet.checkpoint import load_samples
-    from fleet_rl.fleet.runner import fleet_members
-    from fleet_rl.pilco.loop import run_episode, transitions
-    from fleet_rl.pilco.search import expected_return, optimise_with_restarts
-
-    torch.set_num_threads(args.threads)
-    saved = Path(args.run) / ".hydra" / "config.yaml"
-    if not saved.is_file():
-        raise SystemExit(f"bench.py inducing: no {saved}: --run must be a run directory of scripts/run.py")
-    cfg = OmegaConf.load(saved)
-    members = fleet_members(cfg)
-    fleet = make_fleet_env(cfg.env.name, members, cfg.env.get("common"))
-    episodes = load_samples(args.run)[0]["episodes"]
-    parts = [(*transitions(eps, fleet.specs[a]), a) for a, eps in sorted(episodes.items())]
-    x, y = torch.cat([p[0] for p in parts]), torch.cat([p[1] for p in parts])
-    t = torch.cat([torch.full((len(p[0]),), p[2]) for p in parts])
-    model = instantiate(cfg.model, _partial_=True)(num_agents=len(members), coupling="dependent").fit(x, y, t)
-    make_policy = instantiate(cfg.policy, _partial_=True)
-    method = str(getattr(cfg.optim.method, "value", cfg.optim.method))
-    top = max(args.m)
-    print(f"inducing: {args.run}, n = {len(x)} samples of {len(episodes)} members, horizon {cfg.horizon}")
-
-    def terms(agent, m=None, seed=0):
-        if m is None:
-            return model.predictive_terms(agent, sparse=False)
-        return model.predictive_terms(agent, sparse=True, num_inducing=m, inducing_seed=seed)
-
-    for agent in args.agents:
-        spec = fleet.specs[agent]
-        fresh = torch.Generator().manual_seed(100 + agent)
-        for m_search in args.m:
-            policy = make_policy(spec=spec, generator=torch.Generator().manual_seed(agent))
-            t0 = time.perf_counter()
-            value = optimise_with_restarts(
-                policy,
-                terms(agent, m_search),
-                spec,
-                cfg.horizon,
-                lambda spec=spec, fresh=fresh: make_policy(spec=spec, generator=fresh),
-                cfg.optim.restarts,
-                cfg.optim.plateau,
-                iterations=cfg.optim.iterations,
-                method=method,
-            )
-            seconds = time.perf_counter() - t0
-            with torch.no_grad():
-                under = {"exact": expected_return(policy, terms(agent), spec, cfg.horizon)}
-                under.update({f"M={m}": expected_return(policy, terms(agent, m), spec, cfg.horizon) for m in args.m})
-                under.update(
-                    {
-                        f"M={top} seed {s}": expected_return(policy, terms(agent, top, s), spec, cfg.horizon)
-                        for s in (1, 2)
-                    }
-                )
-            real = [
-                run_episode(fleet.envs[agent], spec, cfg.horizon, policy, None, 1000 + s).rewards.sum()
-                for s in range(5)
-            ]
-            print(
-                f"  member {agent}, searched with M={m_search}: V {value:.3f} ({seconds:.0f} s); V under "
-                + ", ".join(f"{k} {float(v):.3f}" for k, v in under.items())
-                + f"; in the environment {np.mean(real):.2f} ± {np.std(real):.2f}",
-                flush=True,
-            )
-
-
 def _at_least(low: int):
     """An argparse type: an integer >= ``low``."""
 
@@ -718,12 +639,6 @@ def main(argv=None) -> None:
     p.add_argument("--csv", default=None, help="also write the table here (fleet_report reads it)")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="more overrides for every run")
     p.set_defaults(func=bench_fleet)
-    p = sub.add_parser("inducing", help="FITC's inducing-input count: a fleet's policy searches against M")
-    p.add_argument("--run", required=True, help="a finished +experiment=fleet run directory (its first trial)")
-    p.add_argument("--agents", type=_at_least(0), nargs="+", default=[0, 7], help="members to search for")
-    p.add_argument("--m", type=_at_least(1), nargs="+", default=[300, 150, 100], help="inducing-input counts")
-    p.add_argument("--threads", type=_at_least(1), default=1)
-    p.set_defaults(func=bench_inducing)
     args = parser.parse_args(argv)
     args.func(args)
 

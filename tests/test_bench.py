@@ -49,19 +49,3 @@ def test_bench_device_refuses_what_is_not_a_cuda_device_in_one_line(device):
 def test_bench_refuses_a_count_below_its_minimum(args):
     run = _bench(*args, check=False)
     assert run.returncode == 2 and "error: argument" in run.stderr.strip().splitlines()[-1], run.stderr
-
-
-def test_bench_inducing_searches_through_each_inducing_count(tmp_path):
-    tiny = ["fleet.size=3", "episodes=1", "horizon=6", "optim.iterations=2", "optim.restarts=0"]
-    tiny += ["model.fit_iterations=3", "threads=1", "progress=false"]
-    run = [sys.executable, str(BENCH.parent / "run.py"), "+experiment=fleet", *tiny, f"hydra.run.dir={tmp_path}"]
-    subprocess.run(run, capture_output=True, text=True, check=True, timeout=900)
-    out = _bench("inducing", "--run", str(tmp_path), "--agents", "0", "2", "--m", "5", "3").stdout
-    value = rf"-?{NUMBER}"
-    for member in (0, 2):
-        for m in (5, 3):
-            assert re.search(
-                rf"member {member}, searched with M={m}: V {value} \(.*\); V under exact {value}, M=5 {value}, "
-                rf"M=3 {value}, M=5 seed 1 {value}, M=5 seed 2 {value}; in the environment {value} ± {value}",
-                out,
-            ), out
