@@ -93,28 +93,16 @@ def study(args) -> None:
             )
 
 
-def _count(low: int):
-    """An argparse type: an integer >= ``low``."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-        if value < low:
-            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
-        return value
-
-    return parse
-
-
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--run", required=True, help="a finished +experiment=fleet run directory (its first trial)")
-    parser.add_argument("--agents", type=_count(0), nargs="+", default=[0, 7], help="members to search for")
-    parser.add_argument("--m", type=_count(1), nargs="+", default=[300, 150, 100], help="inducing-input counts")
-    parser.add_argument("--threads", type=_count(1), default=1)
-    study(parser.parse_args(argv))
+    parser.add_argument("--agents", type=int, nargs="+", default=[0, 7], help="members to search for")
+    parser.add_argument("--m", type=int, nargs="+", default=[300, 150, 100], help="inducing-input counts")
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args(argv)
+    if min(args.agents) < 0 or min(args.m) < 1 or args.threads < 1:
+        parser.error("--agents must be >= 0, --m and --threads >= 1")
+    study(args)
 
 
 if __name__ == "__main__":
