@@ -219,9 +219,8 @@ def reproduce(
     Raises:
         ValueError: a bad argument (before anything runs).
         ConfigError: a bad override, or one that does not fit an experiment (before anything is written).
-        RunDirectoryError: an unfinished run was started by another code version (before anything
-            runs), unless ``mixed_versions``.
-        RunDirectoryError: ``out`` is a file.
+        RunDirectoryError: ``out`` is a file, or an unfinished run was started by another code
+            version (before anything runs), unless ``mixed_versions``.
         RunFailedError: an experiment failed (its log is named).
     """
     if trials < 1 or jobs < 1:
