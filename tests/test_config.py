@@ -48,3 +48,23 @@ def test_one_line_joins_causes():
             raise ValueError("outer\nmore") from e
     except ValueError as err:
         assert one_line(err) == "outer more: inner detail"
+
+
+@pytest.mark.parametrize("name", ["dependent_gp", "target_only"])
+def test_make_fleet_without_agents_builds_the_experiments_fleet(name):
+    from hydra.utils import instantiate
+
+    from fleet_rl import make_fleet
+
+    cfg = _compose(f"+experiment={name}")
+    experiment = instantiate(cfg.env, _convert_="all").envs
+    paper = make_fleet(cfg.env.name)
+    assert len(paper) == len(experiment)
+    for ours, theirs in zip(paper, experiment, strict=True):
+        assert vars(ours.unwrapped).keys() >= {"reward_width", "friction"}
+        settings = {k: v for k, v in vars(theirs.unwrapped).items() if isinstance(v, int | float | str)}
+        assert settings and {k: vars(ours.unwrapped)[k] for k in settings} == settings
+    # shared settings can still be overridden; a registered id has no paper fleet
+    assert make_fleet("cartpole", noise_std=0.0)[0].unwrapped.noise_std == 0.0
+    with pytest.raises(ValueError, match="paper's fleet"):
+        make_fleet("fleet_rl/CartPoleSwingUp-v0")

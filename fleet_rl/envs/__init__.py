@@ -19,7 +19,15 @@ import gymnasium as gym
 
 from fleet_rl.envs.base import SwingUpEnv
 from fleet_rl.envs.cartpole import CartPoleSwingUpEnv
-from fleet_rl.envs.fleet import CARTPOLE_FLEET, CARTPOLE_ID, ENV_IDS, PENDULUM_FLEET, PENDULUM_ID, make_fleet
+from fleet_rl.envs.fleet import (
+    CARTPOLE_FLEET,
+    CARTPOLE_ID,
+    ENV_IDS,
+    PAPER_COMMON,
+    PENDULUM_FLEET,
+    PENDULUM_ID,
+    make_fleet,
+)
 from fleet_rl.envs.pendulum import PendulumSwingUpEnv
 
 __all__ = [
@@ -31,6 +39,7 @@ __all__ = [
     "ENV_IDS",
     "PENDULUM_FLEET",
     "CARTPOLE_FLEET",
+    "PAPER_COMMON",
     "make_fleet",
 ]
 

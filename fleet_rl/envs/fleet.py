@@ -1,8 +1,9 @@
 """Fleets of swing-up environments: the paper's agent parameters and a builder.
 
 ``PENDULUM_FLEET`` and ``CARTPOLE_FLEET`` are lists of per-agent keyword arguments (agent 0 is
-the target), read from the experiments' env configs (``fleet_rl/conf/env/``); ``make_fleet`` turns
-such a list into gymnasium environments.
+the target), and ``PAPER_COMMON`` holds the settings every agent of a task shares; all are read
+from the experiments' env configs (``fleet_rl/conf/env/``). ``make_fleet`` turns such a list into
+gymnasium environments; ``make_fleet("cartpole")`` builds the paper's fleet as the experiments do.
 
 References:
     Fleet Reinforcement Learning using Dependent Gaussian Processes (the paper reproduced here),
@@ -28,6 +29,7 @@ __all__ = [
     "PENDULUM_FLEET",
     "CARTPOLE_FLEET",
     "PAPER_FLEETS",
+    "PAPER_COMMON",
     "make_fleet",
 ]
 
@@ -46,33 +48,44 @@ ENV_IDS = {EnvName.pendulum.value: PENDULUM_ID, EnvName.cartpole.value: CARTPOLE
 _ENV_CONFIGS = Path(__file__).resolve().parents[1] / "conf" / "env"
 
 
-def _paper_agents(name: str) -> list[dict]:
-    """The agents of ``fleet_rl/conf/env/<name>.yaml``: the one place the paper's fleets are written down."""
-    return [dict(a) for a in OmegaConf.to_container(OmegaConf.load(_ENV_CONFIGS / f"{name}.yaml"))["agents"]]
+def _paper_config(name: str) -> dict:
+    """``fleet_rl/conf/env/<name>.yaml``: the one place the paper's fleets are written down."""
+    return OmegaConf.to_container(OmegaConf.load(_ENV_CONFIGS / f"{name}.yaml"))
 
 
-PENDULUM_FLEET: list[dict] = _paper_agents("pendulum")  # §5.1: pole masses 1.0 and 1.5 kg
-CARTPOLE_FLEET: list[dict] = _paper_agents("cartpole")  # Table 1: agent 0 the target, 1 the most similar
+PENDULUM_FLEET: list[dict] = [dict(a) for a in _paper_config("pendulum")["agents"]]  # §5.1: 1.0 and 1.5 kg
+CARTPOLE_FLEET: list[dict] = [dict(a) for a in _paper_config("cartpole")["agents"]]  # Table 1: 0 target, 1 most similar
 
 # by task
 PAPER_FLEETS: dict[str, list[dict]] = {EnvName.pendulum.value: PENDULUM_FLEET, EnvName.cartpole.value: CARTPOLE_FLEET}
+# the keyword arguments every agent of the paper's fleet shares (e.g. the cart-pole's reward width)
+PAPER_COMMON: dict[str, dict] = {name: dict(_paper_config(name).get("common") or {}) for name in PAPER_FLEETS}
 
 
-def make_fleet(env_id_or_short_name: str, agents: list[dict], **common) -> list[gym.Env]:
+def make_fleet(env_id_or_short_name: str, agents: list[dict] | None = None, **common) -> list[gym.Env]:
     """One ``gymnasium.make`` environment per agent.
 
     Args:
         env_id_or_short_name: a registered id, or ``"pendulum"`` / ``"cartpole"``.
-        agents: ``A`` dicts of per-agent keyword arguments (e.g. :data:`CARTPOLE_FLEET`).
+        agents: ``A`` dicts of per-agent keyword arguments (e.g. :data:`CARTPOLE_FLEET`). ``None``
+            (with a short name): the paper's fleet with its shared settings (:data:`PAPER_COMMON`),
+            as the experiments build it; ``common`` then overrides those settings.
         **common: keyword arguments for every agent; an agent's own entries override them.
 
     Returns:
         ``A`` environments, in the order of ``agents``.
 
     Raises:
-        ValueError: ``agents`` is empty or not a list of dicts (and the environments' own errors
-            for bad parameters).
+        ValueError: ``agents`` is empty or not a list of dicts, or ``None`` with a registered id
+            (and the environments' own errors for bad parameters).
     """
+    if agents is None:
+        if env_id_or_short_name not in PAPER_FLEETS:
+            raise ValueError(
+                f"agents=None builds the paper's fleet of {sorted(PAPER_FLEETS)}, got {env_id_or_short_name!r}: "
+                "pass the agents' parameters"
+            )
+        agents, common = PAPER_FLEETS[env_id_or_short_name], {**PAPER_COMMON[env_id_or_short_name], **common}
     if isinstance(agents, Mapping | str) or not isinstance(agents, Sequence) or not agents:
         raise ValueError(f"agents must be a non-empty list of dicts (one per agent), got {brief(agents)}")
     if not all(isinstance(a, Mapping) for a in agents):
