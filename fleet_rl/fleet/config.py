@@ -25,6 +25,7 @@ An experiment (``docs/design.md``, "Experiments") is a configuration of one loop
 import inspect
 from dataclasses import dataclass, field
 from enum import Enum
+from pathlib import Path
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
@@ -54,15 +55,9 @@ __all__ = [
     "register_configs",
 ]
 
-EXPERIMENTS = (
-    "upper_bound",
-    "naive",
-    "dependent_gp",
-    "correlation_sweep",
-    "target_only",
-    "all_agents",
-    "most_similar",
-    "fleet",
+# the experiments are the files of the ``experiment`` config group, by name
+EXPERIMENTS: tuple[str, ...] = tuple(
+    sorted(p.stem for p in (Path(__file__).resolve().parents[1] / "conf" / "experiment").glob("*.yaml"))
 )
 
 
