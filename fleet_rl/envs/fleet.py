@@ -53,13 +53,14 @@ def _paper_config(name: str) -> dict:
     return OmegaConf.to_container(OmegaConf.load(_ENV_CONFIGS / f"{name}.yaml"))
 
 
-PENDULUM_FLEET: list[dict] = [dict(a) for a in _paper_config("pendulum")["agents"]]  # §5.1: 1.0 and 1.5 kg
-CARTPOLE_FLEET: list[dict] = [dict(a) for a in _paper_config("cartpole")["agents"]]  # Table 1: 0 target, 1 most similar
+_PAPER = {name.value: _paper_config(name.value) for name in EnvName}
+PENDULUM_FLEET: list[dict] = [dict(a) for a in _PAPER["pendulum"]["agents"]]  # §5.1: 1.0 and 1.5 kg
+CARTPOLE_FLEET: list[dict] = [dict(a) for a in _PAPER["cartpole"]["agents"]]  # Table 1: 0 target, 1 most similar
 
 # by task
 PAPER_FLEETS: dict[str, list[dict]] = {EnvName.pendulum.value: PENDULUM_FLEET, EnvName.cartpole.value: CARTPOLE_FLEET}
 # the keyword arguments every agent of the paper's fleet shares (e.g. the cart-pole's reward width)
-PAPER_COMMON: dict[str, dict] = {name: dict(_paper_config(name).get("common") or {}) for name in PAPER_FLEETS}
+PAPER_COMMON: dict[str, dict] = {name: dict(_PAPER[name].get("common") or {}) for name in PAPER_FLEETS}
 
 
 def make_fleet(env_id_or_short_name: str, agents: list[dict] | None = None, **common) -> list[gym.Env]:
