@@ -1,6 +1,6 @@
-"""Merge runs into results/pendulum.csv, results/cartpole.csv, results/correlations.csv.
+"""Merge runs into OUT/pendulum.csv, OUT/cartpole.csv, OUT/correlations.csv and OUT/selection.csv.
 
-python scripts/collect.py [ROOT ...] [--out results] [--finished-only]      (ROOT default: outputs)
+python scripts/collect.py [ROOT ...] [--out outputs/collected] [--finished-only]      (ROOT default: outputs)
 """
 
 import argparse
@@ -14,7 +14,7 @@ from fleet_rl.fleet.collect import collect
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("roots", nargs="*", default=["outputs"], help="directories holding run directories")
-    parser.add_argument("--out", default="results", help="output directory (default: results)")
+    parser.add_argument("--out", default="outputs/collected", help="output directory (default: outputs/collected)")
     parser.add_argument("--finished-only", action="store_true", help="leave out runs that have not finished")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")

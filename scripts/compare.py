@@ -1,6 +1,6 @@
 """Compare one experiment between two collected sweeps, paired by seed (total learned return).
 
-python scripts/compare.py --a results/pendulum.csv --b results/compiled/pendulum.csv \\
+python scripts/compare.py --a results/earlier/pendulum.csv --b results/earlier/compiled_pendulum.csv \\
     [--experiment dependent_gp] [--agent 0] [--labels eager compiled]
 
 Several files on one side are concatenated (e.g. two disjoint sets of seeds). Prints the number of

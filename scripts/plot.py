@@ -1,6 +1,6 @@
-"""Draw results/figure1_pendulum.png, figure2_correlations.png, figure3_cartpole.png and print a summary.
+"""Draw DIR/figure1_pendulum.png, figure2_correlations.png, figure3_cartpole.png and print a summary.
 
-python scripts/plot.py [--results results]
+python scripts/plot.py [--results DIR]      (DIR default: outputs/collected, where collect.py writes)
 """
 
 import argparse
@@ -12,7 +12,9 @@ from fleet_rl.fleet.plots import make_figures, summary
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--results", default="results", help="directory of the collected CSVs (default: results)")
+    parser.add_argument(
+        "--results", default="outputs/collected", help="directory of the collected CSVs (default: outputs/collected)"
+    )
     args = parser.parse_args()
     try:
         text = summary(args.results)  # reads every CSV, so a bad one stops it before a figure is drawn

@@ -1,4 +1,4 @@
-"""Merge a sweep's run directories into ``results/pendulum.csv``, ``cartpole.csv`` and ``correlations.csv``.
+"""Merge a sweep's run directories into ``OUT/pendulum.csv``, ``cartpole.csv`` and ``correlations.csv``.
 
 Every directory below the given roots that holds an ``episodes.csv`` is a run. Rows keep the
 columns of the runs (:data:`~fleet_rl.fleet.results.EPISODE_COLUMNS`); the pendulum file holds

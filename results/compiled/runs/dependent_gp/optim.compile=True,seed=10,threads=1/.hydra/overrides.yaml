@@ -1,4 +1,0 @@
-- seed=10
-- optim.compile=True
-- +experiment=dependent_gp
-- threads=1

@@ -1,4 +1,0 @@
-- seed=12
-- optim.compile=True
-- +experiment=dependent_gp
-- threads=1

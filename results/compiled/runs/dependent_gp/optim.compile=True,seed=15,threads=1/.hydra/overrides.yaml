@@ -1,4 +1,0 @@
-- seed=15
-- optim.compile=True
-- +experiment=dependent_gp
-- threads=1

@@ -1,4 +1,0 @@
-- seed=16
-- optim.compile=True
-- +experiment=dependent_gp
-- threads=1

@@ -1,4 +1,0 @@
-- seed=19
-- optim.compile=True
-- +experiment=dependent_gp
-- threads=1

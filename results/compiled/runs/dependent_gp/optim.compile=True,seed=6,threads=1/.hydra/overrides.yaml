@@ -1,4 +1,0 @@
-- seed=6
-- +experiment=dependent_gp
-- threads=1
-- optim.compile=True

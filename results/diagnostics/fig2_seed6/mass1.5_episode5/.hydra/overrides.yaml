@@ -1,3 +1,0 @@
-- seed=6
-- +experiment=correlation_sweep
-- threads=1

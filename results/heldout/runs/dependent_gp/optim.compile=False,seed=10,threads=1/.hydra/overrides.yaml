@@ -1,4 +1,0 @@
-- seed=10
-- optim.compile=False
-- +experiment=dependent_gp
-- threads=1

@@ -1,4 +1,0 @@
-- seed=13
-- optim.compile=False
-- +experiment=dependent_gp
-- threads=1

@@ -1,4 +1,0 @@
-- seed=14
-- optim.compile=False
-- +experiment=dependent_gp
-- threads=1

@@ -1,4 +1,0 @@
-- seed=15
-- optim.compile=False
-- +experiment=dependent_gp
-- threads=1

@@ -1,4 +1,0 @@
-- seed=16
-- optim.compile=False
-- +experiment=dependent_gp
-- threads=1

@@ -1,4 +1,0 @@
-- seed=10
-- +experiment=naive
-- threads=1
-- optim.compile=False

@@ -1,4 +1,0 @@
-- seed=13
-- +experiment=naive
-- threads=1
-- optim.compile=False

@@ -1,4 +1,0 @@
-- seed=18
-- +experiment=naive
-- threads=1
-- optim.compile=False

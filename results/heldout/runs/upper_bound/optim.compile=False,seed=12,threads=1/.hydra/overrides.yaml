@@ -1,4 +1,0 @@
-- seed=12
-- +experiment=upper_bound
-- threads=1
-- optim.compile=False

@@ -1,4 +1,0 @@
-- seed=14
-- +experiment=upper_bound
-- threads=1
-- optim.compile=False

@@ -1,4 +1,0 @@
-- seed=17
-- +experiment=upper_bound
-- threads=1
-- optim.compile=False

@@ -1,4 +1,0 @@
-- seed=19
-- +experiment=upper_bound
-- threads=1
-- optim.compile=False

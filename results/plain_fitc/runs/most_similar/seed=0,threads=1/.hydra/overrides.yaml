@@ -1,4 +1,0 @@
-- seed=0
-- +experiment=most_similar
-- threads=1
-- cache_dir=results/cache

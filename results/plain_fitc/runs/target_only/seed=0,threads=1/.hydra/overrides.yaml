@@ -1,4 +1,0 @@
-- seed=0
-- +experiment=target_only
-- threads=1
-- cache_dir=results/cache

@@ -1,4 +1,0 @@
-- seed=3
-- +experiment=all_agents
-- threads=1
-- cache_dir=results/cache

@@ -1,3 +1,0 @@
-- seed=0
-- +experiment=correlation_sweep
-- threads=1

@@ -1,3 +1,0 @@
-- seed=1
-- +experiment=correlation_sweep
-- threads=1

@@ -1,3 +1,0 @@
-- seed=2
-- +experiment=correlation_sweep
-- threads=1

@@ -1,3 +1,0 @@
-- seed=3
-- +experiment=correlation_sweep
-- threads=1

@@ -1,3 +1,0 @@
-- seed=4
-- +experiment=correlation_sweep
-- threads=1

@@ -1,3 +1,0 @@
-- seed=5
-- +experiment=correlation_sweep
-- threads=1

@@ -1,3 +1,0 @@
-- seed=7
-- +experiment=correlation_sweep
-- threads=1

@@ -1,3 +1,0 @@
-- seed=8
-- +experiment=correlation_sweep
-- threads=1

@@ -1,3 +1,0 @@
-- seed=9
-- +experiment=correlation_sweep
-- threads=1

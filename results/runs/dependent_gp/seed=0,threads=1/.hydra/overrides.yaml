@@ -1,3 +1,0 @@
-- seed=0
-- +experiment=dependent_gp
-- threads=1

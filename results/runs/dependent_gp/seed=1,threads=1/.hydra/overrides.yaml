@@ -1,3 +1,0 @@
-- seed=1
-- +experiment=dependent_gp
-- threads=1

@@ -1,3 +1,0 @@
-- seed=2
-- +experiment=dependent_gp
-- threads=1

@@ -1,3 +1,0 @@
-- seed=3
-- +experiment=dependent_gp
-- threads=1

@@ -1,3 +1,0 @@
-- seed=4
-- +experiment=dependent_gp
-- threads=1

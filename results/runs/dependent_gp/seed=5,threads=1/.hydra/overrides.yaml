@@ -1,3 +1,0 @@
-- seed=5
-- +experiment=dependent_gp
-- threads=1

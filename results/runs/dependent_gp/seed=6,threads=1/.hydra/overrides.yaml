@@ -1,3 +1,0 @@
-- seed=6
-- +experiment=dependent_gp
-- threads=1

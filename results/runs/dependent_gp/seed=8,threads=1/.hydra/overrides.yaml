@@ -1,3 +1,0 @@
-- seed=8
-- +experiment=dependent_gp
-- threads=1

@@ -1,3 +1,0 @@
-- seed=9
-- +experiment=dependent_gp
-- threads=1

@@ -1,3 +1,0 @@
-- seed=0
-- +experiment=naive
-- threads=1

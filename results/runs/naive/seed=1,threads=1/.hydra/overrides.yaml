@@ -1,3 +1,0 @@
-- seed=1
-- +experiment=naive
-- threads=1

@@ -1,3 +1,0 @@
-- seed=2
-- +experiment=naive
-- threads=1

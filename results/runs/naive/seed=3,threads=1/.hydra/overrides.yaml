@@ -1,3 +1,0 @@
-- seed=3
-- +experiment=naive
-- threads=1

@@ -1,3 +1,0 @@
-- seed=4
-- +experiment=naive
-- threads=1

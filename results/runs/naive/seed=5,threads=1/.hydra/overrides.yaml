@@ -1,3 +1,0 @@
-- seed=5
-- +experiment=naive
-- threads=1

@@ -1,3 +1,0 @@
-- seed=6
-- +experiment=naive
-- threads=1

@@ -1,3 +1,0 @@
-- seed=7
-- +experiment=naive
-- threads=1

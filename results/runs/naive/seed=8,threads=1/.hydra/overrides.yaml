@@ -1,3 +1,0 @@
-- seed=8
-- +experiment=naive
-- threads=1

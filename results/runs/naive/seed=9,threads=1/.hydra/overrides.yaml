@@ -1,3 +1,0 @@
-- seed=9
-- +experiment=naive
-- threads=1

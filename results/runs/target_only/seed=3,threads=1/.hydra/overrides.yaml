@@ -1,4 +1,0 @@
-- seed=3
-- +experiment=target_only
-- threads=1
-- cache_dir=results/cache

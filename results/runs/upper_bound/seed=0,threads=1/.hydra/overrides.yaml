@@ -1,3 +1,0 @@
-- seed=0
-- +experiment=upper_bound
-- threads=1

@@ -1,3 +1,0 @@
-- seed=1
-- +experiment=upper_bound
-- threads=1

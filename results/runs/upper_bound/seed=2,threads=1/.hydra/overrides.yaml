@@ -1,3 +1,0 @@
-- seed=2
-- +experiment=upper_bound
-- threads=1

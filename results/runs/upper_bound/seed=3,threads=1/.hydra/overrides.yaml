@@ -1,3 +1,0 @@
-- seed=3
-- +experiment=upper_bound
-- threads=1

@@ -1,3 +1,0 @@
-- seed=4
-- +experiment=upper_bound
-- threads=1

@@ -1,3 +1,0 @@
-- seed=5
-- +experiment=upper_bound
-- threads=1

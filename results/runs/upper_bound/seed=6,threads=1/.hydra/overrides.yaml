@@ -1,3 +1,0 @@
-- seed=6
-- +experiment=upper_bound
-- threads=1

@@ -1,3 +1,0 @@
-- seed=7
-- +experiment=upper_bound
-- threads=1

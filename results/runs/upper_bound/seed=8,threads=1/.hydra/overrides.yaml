@@ -1,3 +1,0 @@
-- seed=8
-- +experiment=upper_bound
-- threads=1

@@ -1,3 +1,0 @@
-- seed=9
-- +experiment=upper_bound
-- threads=1
