@@ -1,11 +1,13 @@
 import math
 
+import gpytorch
 import pytest
 import torch
 from conftest import icm_data
 
 from fleet_rl import DependentGP
 from fleet_rl.models.exact_mll import CholeskyError
+from fleet_rl.models.posterior import kernel_matrix
 
 
 @pytest.mark.parametrize("rho", [0.0, 0.5, 0.9])
@@ -197,7 +199,12 @@ def test_se_ard_times_c_is_the_gpytorch_model_kernel():
     m = DependentGP(2).set_data(x, y, t).set_hyperparameters(correlation=corr)
     ls, sf2 = m.lengthscales.detach(), m.signal_variances.detach()
     ours = se_ard(x, None, ls, sf2) * corr[t][:, t]
-    torch.testing.assert_close(ours, m._kernel_matrix().detach(), rtol=1e-12, atol=1e-14)
+    gp = m._require_data()
+    with gpytorch.settings.lazily_evaluate_kernels(False):
+        theirs = gp.covar_module(gp.train_inputs[0]).to_dense().detach()
+    torch.testing.assert_close(ours, theirs, rtol=1e-12, atol=1e-14)
+    c = m.task_kernel.covar_matrix.detach()
+    assert torch.equal(kernel_matrix(m, x, t).detach(), se_ard(x, None, ls, sf2) * c[t][:, t])  # the MLL's kernel
     # against other points, and the in-place (no-grad) build gives the gradient path's bits
     z = x[:7]
     assert torch.equal(se_ard(z, x, ls, sf2), se_ard(z, x, ls.clone().requires_grad_(), sf2).detach())
@@ -282,3 +289,46 @@ def test_a_subset_fit_keeps_every_sample_with_the_hyperparameters_of_the_subset(
     full = DependentGP(2).set_data(x, y, t)
     full._require_data().load_state_dict(alone._require_data().state_dict())
     torch.testing.assert_close(mean, full.predict(x + 0.1, t)[0], rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("observation_noise", [False, True])
+def test_predict_is_gpytorchs_exact_posterior(observation_noise):
+    """``predict`` (built on the model's own factorisation) against GPyTorch's ExactGP prediction of
+    the same model, for every agent and a mix of agents, chunked and not."""
+    x, y, t = icm_data(0.6, n=30, outputs=2)
+    corr = torch.tensor([[1.0, 0.6], [0.6, 1.0]], dtype=torch.float64)
+    m = DependentGP(2).set_data(x, y, t).set_hyperparameters(correlation=corr)
+    xs = torch.randn(9, x.shape[1], generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    gp = m._require_data()
+    gp.eval()
+    for agent in (torch.zeros(9, dtype=torch.long), torch.ones(9, dtype=torch.long), torch.arange(9) % 2):
+        with torch.no_grad(), gpytorch.settings.fast_pred_var(False), gpytorch.settings.max_cholesky_size(10**6):
+            out = gp(m._stack(xs, agent, 2))
+            out = gp.likelihood(out) if observation_noise else out
+        mean, var = m.predict(xs, agent, observation_noise=observation_noise)
+        torch.testing.assert_close(mean, out.mean.mT, rtol=1e-9, atol=1e-11)
+        torch.testing.assert_close(var, out.variance.mT, rtol=1e-9, atol=1e-11)
+        m.predict_chunk = 4
+        chunked = m.predict(xs, agent, observation_noise=observation_noise)
+        m.predict_chunk = 1024
+        torch.testing.assert_close(chunked[0], mean, rtol=1e-14, atol=1e-15)
+        torch.testing.assert_close(chunked[1], var, rtol=1e-14, atol=1e-15)
+    gp.train()
+
+
+def test_se_ard_keeps_its_digits_for_inputs_far_from_the_origin():
+    """Against an 80-bit (numpy longdouble) reference: the centred expansion stays within a few
+    ulps for inputs shifted well away from 0 (uncentred, the cancellation costs about 1e-14)."""
+    np = pytest.importorskip("numpy")
+    from fleet_rl.models.exact_mll import se_ard
+
+    g = torch.Generator().manual_seed(0)
+    scale = torch.tensor([1.0, 2.0, 3.0, 5.0, 0.7, 0.7], dtype=torch.float64)
+    x = torch.randn(200, 6, generator=g, dtype=torch.float64) * scale + 3.0
+    ls = torch.tensor([[1.0, 2.0, 3.0, 4.0, 0.8, 0.9], [2.0, 1.0, 5.0, 3.0, 1.2, 0.6]], dtype=torch.float64)
+    sf2 = torch.tensor([0.5, 1.5], dtype=torch.float64)
+    xl, lsl, sl = (v.numpy().astype(np.longdouble) for v in (x, ls, sf2))
+    diff = (xl[None, :, None, :] - xl[None, None, :, :]) / lsl[:, None, None, :]
+    ref = sl[:, None, None] * np.exp(-0.5 * (diff**2).sum(-1))
+    err = np.abs(se_ard(x, None, ls, sf2).numpy().astype(np.longdouble) - ref).max()
+    assert err < 4e-15 * float(sf2.max())

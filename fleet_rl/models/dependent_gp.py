@@ -21,7 +21,6 @@ References:
 from __future__ import annotations
 
 import math
-import threading
 from enum import Enum
 
 import gpytorch
@@ -35,6 +34,7 @@ from fleet_rl.models.exact_mll import exact_mll, robust_cholesky
 from fleet_rl.models.fit import fit_marginal_likelihood
 from fleet_rl.models.moments import PredictiveTerms, check_info, moment_match_ex, prepare
 from fleet_rl.models.posterior import Posterior, agent_terms, exact_posterior, fitc_posterior, inducing_subset
+from fleet_rl.models.posterior import predict as exact_predict
 
 __all__ = ["DependentGP", "Coupling", "Posterior"]
 
@@ -45,12 +45,6 @@ class Coupling(str, Enum):
     dependent = "dependent"
     pooled = "pooled"
     independent = "independent"
-
-
-# GPyTorch's settings are process-wide flags that each ``with`` block sets and restores: models
-# used from several threads at once (lockstep trials) take turns inside them, so that no thread's
-# block restores a flag while another's computation relies on it
-_GPYTORCH_SETTINGS = threading.RLock()
 
 
 class _BatchedExactGP(gpytorch.models.ExactGP):
@@ -93,6 +87,11 @@ def _check_fitc(sparse_threshold, num_inducing, inducing_seed, inducing_jitter) 
 
 class DependentGP(torch.nn.Module):
     """Dependent (multi-task) GP dynamics model, one exact GP per output dimension.
+
+    The hyperparameters live in a GPyTorch ``ExactGP`` whose kernel is ``ScaleKernel(RBFKernel)``
+    times :class:`~fleet_rl.kernels.SphericalCoregionalizationKernel`. The marginal likelihood and
+    every posterior (exact, FITC, :meth:`predict`) build their kernel matrices with one SE-ARD
+    (:func:`~fleet_rl.models.posterior.kernel_matrix`), equal to GPyTorch's to rounding.
 
     Args:
         num_agents: number of agents ``A`` (>= 1).
@@ -430,19 +429,9 @@ class DependentGP(torch.nn.Module):
             self._gp.train()  # drops GPyTorch's prediction caches
 
     # ------------------------------------------------------------------ likelihood
-    def _kernel_matrix(self) -> torch.Tensor:
-        """``[E, n, n]`` noise-free training kernel matrices."""
-        gp = self._require_data()
-        with _GPYTORCH_SETTINGS, gpytorch.settings.lazily_evaluate_kernels(False):
-            return gp.covar_module(gp.train_inputs[0]).to_dense()
-
     def _cholesky(self, k: torch.Tensor) -> torch.Tensor:
         """Cholesky of ``[E, n, n]`` with bounded, escalating jitter per output."""
         return robust_cholesky(k, self.max_jitter_tries)
-
-    def _noisy_kernel(self) -> torch.Tensor:
-        k = self._kernel_matrix()
-        return k + torch.diag_embed(self.noise_variances.unsqueeze(-1).expand(-1, k.shape[-1]))
 
     def marginal_log_likelihood(self) -> torch.Tensor:
         """Exact log marginal likelihood summed over outputs (a scalar, analytic gradients)."""
@@ -519,7 +508,7 @@ class DependentGP(torch.nn.Module):
         return self._posterior
 
     def predict(self, inputs, agent, observation_noise: bool = False):
-        """GPyTorch's posterior of each output at deterministic inputs for an agent.
+        """The exact posterior of each output at deterministic inputs for an agent.
 
         Args:
             inputs: ``[m, D]`` test inputs.
@@ -529,7 +518,7 @@ class DependentGP(torch.nn.Module):
         Returns:
             ``(mean [m, E], var [m, E])``.
         """
-        gp = self._require_data()
+        self._require_data()
         x = as_float64(inputs, "inputs", ndim=2)
         d = self.train_inputs.shape[1]
         if x.shape[1] != d:
@@ -538,24 +527,7 @@ class DependentGP(torch.nn.Module):
         a = a.expand(x.shape[0]) if a.dim() == 0 else a
         if a.shape != (x.shape[0],):
             raise ValueError(f"agent must be an int or a [{x.shape[0]}] tensor, got shape {tuple(a.shape)}")
-        gp.eval()
-        e = self.num_outputs
-        means, variances = [], []
-        with (
-            _GPYTORCH_SETTINGS,
-            torch.no_grad(),
-            gpytorch.settings.fast_pred_var(False),
-            gpytorch.settings.max_cholesky_size(10**6),
-        ):
-            # chunks keep GPyTorch's test-test covariance small
-            for xc, ac in zip(x.split(self.predict_chunk), a.split(self.predict_chunk), strict=True):
-                out = gp(self._stack(xc, ac, e))
-                if observation_noise:
-                    out = gp.likelihood(out)
-                means.append(out.mean.mT)
-                variances.append(out.variance.mT)
-        mean, var = torch.cat(means), torch.cat(variances)
-        return mean, var.clamp(min=0.0)
+        return exact_predict(self, x, a, observation_noise, self.predict_chunk)
 
     # ------------------------------------------------------------------ moment matching
     def uses_sparse(self) -> bool:

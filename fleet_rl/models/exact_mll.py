@@ -76,11 +76,15 @@ def se_ard(
         k_e(x, x') = \\sigma_e^2 \\exp\\big(-\\tfrac12 (\\|a\\|^2 - 2 a^\\top b + \\|b\\|^2)\\big),
         \\qquad a = x / \\ell_e,\\ b = x' / \\ell_e
 
-    Where no gradient is recorded the matrix is built in place, with the same operations in the
-    same order (so the same bits) and fewer ``[E, n, m]`` temporaries.
+    The scaled inputs are first shifted by the mean of ``a`` (the kernel depends on ``a - b``
+    only), which keeps the expansion's cancellation small for inputs far from the origin, as
+    GPyTorch's ``sq_dist`` does. Where no gradient is recorded the matrix is built in place, with
+    the same operations in the same order (so the same bits) and fewer ``[E, n, m]`` temporaries.
     """
     a = x1.unsqueeze(0) / lengthscales.unsqueeze(-2)  # [E, n, D]
-    b = a if x2 is None else x2.unsqueeze(0) / lengthscales.unsqueeze(-2)  # [E, m, D]
+    shift = a.mean(-2, keepdim=True)  # [E, 1, D]
+    a = a - shift
+    b = a if x2 is None else x2.unsqueeze(0) / lengthscales.unsqueeze(-2) - shift  # [E, m, D]
     sq_a = (a * a).sum(-1)
     sq_b = sq_a if x2 is None else (b * b).sum(-1)
     r2 = torch.baddbmm(sq_a.unsqueeze(-1), a, b.mT, alpha=-2.0)
@@ -120,6 +124,7 @@ class _ExactMLL(torch.autograd.Function):
         d_corr = onehot.T @ gse @ onehot  # [E, A, A]
         w = gse.mul_(ct)  # dL/dK ∘ K_f
         d_sf2 = w.sum((-1, -2)) / sf2
+        x = x - x.mean(0)  # the gradient depends on differences of inputs only (see se_ard)
         quad = (x.unsqueeze(0) * (w @ x)).sum(-2)  # [E, D]: x_d^T W x_d
         lin = (x * x).T.unsqueeze(0) @ w.sum(-1).unsqueeze(-1)  # [E, D, 1]: (x_d^2)^T W 1
         lin = lin.squeeze(-1)

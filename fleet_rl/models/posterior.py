@@ -31,7 +31,7 @@ import torch
 from fleet_rl.models.exact_mll import se_ard
 from fleet_rl.models.moments import PredictiveTerms
 
-__all__ = ["Posterior", "exact_posterior", "fitc_posterior", "agent_terms"]
+__all__ = ["Posterior", "kernel_matrix", "exact_posterior", "fitc_posterior", "agent_terms", "predict"]
 
 
 @dataclass(frozen=True)
@@ -49,11 +49,30 @@ class Posterior:
     k_inv: torch.Tensor
 
 
+def kernel_matrix(model, x1: torch.Tensor, t1: torch.Tensor, x2=None, t2=None) -> torch.Tensor:
+    """``[E, n, m]`` noise-free kernel ``k_e([x1, t1], [x2, t2]) = SE-ARD_e(x1, x2) * C_e[t1, t2]`` of
+    ``model`` (a :class:`~fleet_rl.models.DependentGP`) for inputs ``x1 [n, D]``, ``x2 [m, D]`` and
+    their agent labels ``t1 [n]``, ``t2 [m]`` (``x2 = None``: ``x1, t1`` themselves), with the
+    model's hyperparameters as they are (not detached).
+
+    Every kernel matrix of the model's posterior (exact, FITC, predictions) is built here, with the
+    same SE-ARD as its marginal likelihood (:func:`~fleet_rl.models.exact_mll.se_ard`).
+    """
+    e, a = model.num_outputs, model.num_agents
+    corr = model.task_kernel.covar_matrix.expand(e, a, a)
+    t2 = t1 if x2 is None else t2
+    e_idx = torch.arange(e)[:, None, None]
+    c = corr[e_idx, t1[None, :, None], t2[None, None, :]]
+    return se_ard(x1, x2, model.lengthscales, model.signal_variances) * c
+
+
 def exact_posterior(model) -> Posterior:
     """The exact factorisation of ``model``'s (a :class:`~fleet_rl.models.DependentGP`) noisy
     training kernel: ``chol [E, n, n]``, ``beta [E, n]``, ``k_inv [E, n, n]``."""
     with torch.no_grad():
-        chol = model._cholesky(model._noisy_kernel())
+        k = kernel_matrix(model, model.train_inputs, model.train_agents)
+        k.diagonal(dim1=-2, dim2=-1).add_(model.noise_variances.unsqueeze(-1))
+        chol = model._cholesky(k)
         y = model.train_targets.mT.unsqueeze(-1)
         beta = torch.cholesky_solve(y, chol).squeeze(-1)
         eye = torch.eye(chol.shape[-1], dtype=chol.dtype).expand_as(chol)
@@ -76,12 +95,11 @@ def fitc_posterior(model, inducing: torch.Tensor, inducing_jitter: float) -> tup
         x, t = model.train_inputs, model.train_agents
         e = model.num_outputs
         corr = model.task_kernel.covar_matrix.detach().expand(e, model.num_agents, model.num_agents)
-        ls, sf2, sn2 = model.lengthscales.detach(), model.signal_variances.detach(), model.noise_variances.detach()
+        sf2, sn2 = model.signal_variances.detach(), model.noise_variances.detach()
         z, tz = x[inducing], t[inducing]
-        e_idx = torch.arange(e)[:, None, None]
-        kmm = se_ard(z, None, ls, sf2) * corr[e_idx, tz[None, :, None], tz[None, None, :]]
+        kmm = kernel_matrix(model, z, tz)
         kmm = kmm + torch.diag_embed((inducing_jitter * sf2)[:, None].expand(-1, len(inducing)))
-        kmn = se_ard(z, x, ls, sf2) * corr[e_idx, tz[None, :, None], t[None, None, :]]
+        kmn = kernel_matrix(model, z, tz, x, t)
         lm = model._cholesky(kmm)
         v = torch.linalg.solve_triangular(lm, kmn, upper=False)  # [E, M, n]
         knn = sf2[:, None] * corr[torch.arange(e)[:, None], t[None, :], t[None, :]]
@@ -116,3 +134,30 @@ def agent_terms(model, agent: int, inducing: torch.Tensor | None, post: Posterio
             prior_scale=corr[:, agent, agent],
             noise_var=model.noise_variances.detach(),
         )
+
+
+def predict(model, x: torch.Tensor, agents: torch.Tensor, observation_noise: bool, chunk: int):
+    r"""The exact posterior of each output at deterministic inputs ``x [m, D]`` for the agents
+    ``agents [m]``, from the cached factorisation: ``(mean [m, E], var [m, E])``.
+
+    .. math::
+        \mu_e(x) = k_e(x)^\top \beta_e, \qquad
+        \sigma_e^2(x) = \alpha_e^2 C_e[i, i] - \|L_e^{-1} k_e(x)\|^2 \;(+\, \sigma_{n,e}^2)
+
+    ``chunk`` test points at a time keep the ``[E, n, chunk]`` cross-kernel small.
+    """
+    post = model.posterior()
+    e, a = model.num_outputs, model.num_agents
+    means, variances = [], []
+    with torch.no_grad():
+        corr = model.task_kernel.covar_matrix.expand(e, a, a)
+        sf2 = model.signal_variances
+        for xc, ac in zip(x.split(chunk), agents.split(chunk), strict=True):
+            ks = kernel_matrix(model, model.train_inputs, model.train_agents, xc, ac)  # [E, n, c]
+            means.append((post.beta.unsqueeze(-2) @ ks).squeeze(-2))
+            v = torch.linalg.solve_triangular(post.chol, ks, upper=False)
+            var = sf2[:, None] * corr[torch.arange(e)[:, None], ac[None, :], ac[None, :]] - (v * v).sum(-2)
+            if observation_noise:
+                var = var + model.noise_variances[:, None]
+            variances.append(var)
+    return torch.cat(means, -1).mT, torch.cat(variances, -1).mT.clamp(min=0.0)
