@@ -2,8 +2,9 @@
 
 python scripts/compute_time.py [ROOT ...] [--cache DIR ...]      (ROOT default: outputs)
 
-Adds up the ``fit_seconds`` and ``policy_seconds`` of the runs' rows (each plan once) and, with
-``--cache``, of the fleet agents' cached pre-training (experiment ``pretrain``).
+Adds up each run's episodes' wall time (its slowest fit plus its slowest search: a run's trials and
+agents go through an episode in lockstep) and, with ``--cache``, the fleet agents' cached
+pre-training (experiment ``pretrain``).
 """
 
 import argparse

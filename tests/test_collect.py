@@ -169,7 +169,7 @@ def test_collect_finished_only_leaves_out_running_runs(tmp_path):
     assert len(every) - len(done) == 4 * 2  # that run's 4 episodes of 2 agents
 
 
-def test_compute_time_counts_each_plan_once(tmp_path):
+def test_compute_time_counts_a_lockstep_episode_by_its_slowest_fit_and_search(tmp_path):
     def run(name, seconds, mass=None):
         rows = []
         for k in range(3):  # the random episode and two learned ones
@@ -182,7 +182,8 @@ def test_compute_time_counts_each_plan_once(tmp_path):
         return rows
 
     root = tmp_path / "runs"
-    # a shared policy: both rows carry the one plan's timings; per-agent policies: one fit, two searches
+    # a shared policy: both rows carry the one plan's timings; per-agent policies: two searches side
+    # by side; the sweep's two masses: two trials in lockstep
     write_csv(root / "naive" / "episodes.csv", run("naive", [(10, 20), (10, 20)]), EPISODE_COLUMNS)
     write_json(root / "naive" / "status.json", {"finished": True})
     write_csv(root / "dependent_gp" / "episodes.csv", run("dependent_gp", [(10, 20), (10, 30)]), EPISODE_COLUMNS)
@@ -201,13 +202,13 @@ def test_compute_time_counts_each_plan_once(tmp_path):
     t = compute_time([root], [cache, cache]).set_index("experiment")  # a directory named twice counts once
     hours = (t["hours"] * 3600).round(6).to_dict()
     assert hours == {
-        "naive": 60.0,
-        "dependent_gp": 120.0,
-        "correlation_sweep": 2 * (1 + 2 + 3) + 2 * (1 + 4 + 5),
+        "naive": 2 * (10 + 20),
+        "dependent_gp": 2 * (10 + 30),
+        "correlation_sweep": 2 * (1 + 5),
         "pretrain": 152.0,
     }
     assert t.loc["naive", "finished"] == 1 and t.loc["dependent_gp", "finished"] == 0
-    assert t.loc["correlation_sweep", "episodes"] == 4 and t.loc["pretrain", "runs"] == 2
+    assert t.loc["correlation_sweep", "episodes"] == 2 and t.loc["pretrain", "runs"] == 2
     assert t.loc["pretrain", "finished"] == 1
 
     r = subprocess.run(
@@ -216,7 +217,7 @@ def test_compute_time_counts_each_plan_once(tmp_path):
         text=True,
     )
     assert r.returncode == 0, r.stderr
-    assert "total: 0.10 h over 10 learned episodes" in r.stdout
+    assert "total: 0.08 h over 8 learned episodes" in r.stdout
     with pytest.raises(RunDirectoryError, match="no such cache directory"):
         compute_time([root], [tmp_path / "no_cache"])
 

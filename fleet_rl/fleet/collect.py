@@ -171,13 +171,15 @@ def _selection_rows(run: Path) -> list[dict]:
     return rows
 
 
-def _plan_seconds(rows: pd.DataFrame) -> tuple[float, float]:
-    """``(fit, policy)`` seconds of one episode's rows: each plan counted once.
+def _episode_seconds(rows: pd.DataFrame) -> tuple[float, float]:
+    """``(fit, policy)`` wall seconds of one run's episode from its rows: the slowest of each.
 
-    The rows of a shared policy carry the same plan's timings; per-agent policies have their own
-    searches (summed) but one fitted model (the largest fit time).
+    A run's trials (seeds, masses) and agents go through an episode together, in lockstep: every
+    model is fitted, then every policy searched, in one process. Each row's timings are its own
+    fit's and search's elapsed time, which overlap the others', so the episode took its slowest
+    fit plus its slowest search (the rows of a shared policy carry the same plan's timings).
     """
-    return float(rows["fit_seconds"].max()), float(rows["policy_seconds"].drop_duplicates().sum())
+    return float(rows["fit_seconds"].max()), float(rows["policy_seconds"].max())
 
 
 def compute_time(roots, cache_dirs=()) -> pd.DataFrame:
@@ -186,11 +188,13 @@ def compute_time(roots, cache_dirs=()) -> pd.DataFrame:
     Read from the rows' ``fit_seconds`` and ``policy_seconds`` (wall-clock seconds of the process,
     so under whatever else ran beside it); left out are the real episodes' simulation and the
     work of an episode that was killed before it finished (it is run again, and counted, on
-    resume). An episode's rows count each plan once: rows with equal ``policy_seconds`` are one
-    shared policy's search, and the fit is the largest ``fit_seconds`` (per-agent policies share
-    one fitted model in every experiment here). The fleet agents' pre-training is read from the
-    rows of every cache file (``*.pt``, and ``*.partial`` for one still under way, unless its
-    ``*.pt`` exists) in ``cache_dirs``, as experiment ``pretrain``.
+    resume). A run's episode counts its slowest fit and its slowest search, since its trials and
+    agents run through it in lockstep (:func:`_episode_seconds`); with one thread per run, as
+    ``reproduce.py`` runs them, the hours are core hours. The fleet agents' pre-training is read
+    from the rows of every cache file (``*.pt``, and ``*.partial`` for one still under way, unless
+    its ``*.pt`` exists) in ``cache_dirs``, as experiment ``pretrain``; a cache entry does not
+    record which others ran in lockstep with it, so each one counts on its own, an upper bound
+    where several were pre-trained together.
 
     Raises:
         RunDirectoryError: a cache directory does not exist, or nothing to count.
@@ -220,14 +224,12 @@ def compute_time(roots, cache_dirs=()) -> pd.DataFrame:
     df = df[df["episode"] > 0]
     if df.empty:
         raise RunDirectoryError(f"no learned episode below {', '.join(map(str, roots))} to count")
-    if "mass_b" not in df:
-        df["mass_b"] = float("nan")
     out = []
     for exp, part in df.groupby("experiment", sort=False):
         fit = policy = 0.0
-        episodes = part.groupby(["_run", "mass_b", "episode"], dropna=False)
+        episodes = part.groupby(["_run", "episode"])
         for _, rows in episodes:
-            f, p = _plan_seconds(rows)
+            f, p = _episode_seconds(rows)
             fit, policy = fit + f, policy + p
         runs = part.drop_duplicates("_run")
         hours = (fit + policy) / 3600
