@@ -19,7 +19,7 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from fleet_rl.fleet.cli import CONFIG_DIR
-from fleet_rl.fleet.fleet_report import STRATEGIES, _claims_scale
+from fleet_rl.fleet.fleet_report import STRATEGIES, _claims_scale, area_under_curve, common_episode
 from fleet_rl.fleet.guard import guard_shares, heldout_log_likelihood, holdout_split
 from fleet_rl.fleet.runner import fleet_members
 from fleet_rl.fleet.sharing import top_partners
@@ -201,3 +201,22 @@ def test_bad_fleet_settings_exit_with_one_line_before_any_compute(tmp_path, over
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and message in lines[0], proc.stderr
     assert not (out / "episodes.csv").exists() and not (out / "checkpoint.pt").exists()
+
+
+def test_areas_of_unfinished_runs_cover_only_the_episodes_every_run_has():
+    def rows(strategy, episodes, value):
+        return pd.DataFrame(
+            [
+                {"strategy": strategy, "seed": seed, "agent": agent, "episode": e, "return": value}
+                for seed in range(2)
+                for agent in range(2)
+                for e in range(episodes + 1)
+            ]
+        )
+
+    df = pd.concat([rows("independent", 5, 1.0), rows("pooled", 2, 2.0)], ignore_index=True)
+    assert common_episode(df) == 2
+    auc = area_under_curve(df, common_episode(df))
+    assert (auc[auc["strategy"] == "independent"]["auc"] == 2.0).all()
+    assert (auc[auc["strategy"] == "pooled"]["auc"] == 4.0).all()
+    assert (area_under_curve(df).query("strategy == 'independent'")["auc"] == 5.0).all()
