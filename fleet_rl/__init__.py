@@ -11,7 +11,13 @@ request_strict_blas()
 
 import fleet_rl.envs  # noqa: E402, F401  (registers the gymnasium environments)
 from fleet_rl.envs import CartPoleSwingUpEnv, PendulumSwingUpEnv, make_fleet  # noqa: E402
-from fleet_rl.errors import ConfigError, FleetRLError, NumericalError, RunDirectoryError  # noqa: E402
+from fleet_rl.errors import (  # noqa: E402
+    ConfigError,
+    FleetRLError,
+    NumericalError,
+    RunDirectoryError,
+    RunFailedError,
+)
 from fleet_rl.kernels import SphericalCoregionalizationKernel  # noqa: E402
 from fleet_rl.models import Coupling, DependentGP  # noqa: E402
 from fleet_rl.pilco import RBFPolicy, TaskSpec  # noqa: E402
@@ -27,6 +33,7 @@ __all__ = [
     "PendulumSwingUpEnv",
     "RBFPolicy",
     "RunDirectoryError",
+    "RunFailedError",
     "SphericalCoregionalizationKernel",
     "TaskSpec",
     "__version__",

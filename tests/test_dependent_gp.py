@@ -308,9 +308,7 @@ def test_predict_is_gpytorchs_exact_posterior(observation_noise):
         mean, var = m.predict(xs, agent, observation_noise=observation_noise)
         torch.testing.assert_close(mean, out.mean.mT, rtol=1e-9, atol=1e-11)
         torch.testing.assert_close(var, out.variance.mT, rtol=1e-9, atol=1e-11)
-        m.predict_chunk = 4
-        chunked = m.predict(xs, agent, observation_noise=observation_noise)
-        m.predict_chunk = 1024
+        chunked = m.predict(xs, agent, observation_noise=observation_noise, chunk=4)
         torch.testing.assert_close(chunked[0], mean, rtol=1e-14, atol=1e-15)
         torch.testing.assert_close(chunked[1], var, rtol=1e-14, atol=1e-15)
     gp.train()

@@ -158,7 +158,7 @@ def test_step_matches_solve_ivp(env_id):
 
 
 def test_dynamics_values():
-    """The ODE right-hand sides against the formulas of design.md §5 at a hand-picked point."""
+    """The ODE right-hand sides against the equations of motion in the envs' docstrings at a hand-picked point."""
     p = gym.make(PENDULUM_ID, mass=1.5, length=0.8, friction=0.02).unwrapped
     th, dth, a = 1.1, -0.4, 0.7
     expect = (a - 0.02 * dth - 1.5 * 9.82 * 0.8 * np.sin(th) / 2) / (1.5 * 0.8**2 / 3)

@@ -84,6 +84,12 @@ def test_predict_moments_refuses_shapes_that_do_not_match(model, mean, cov):
     _one_line(err)
 
 
+def test_an_unbatched_shape_error_names_the_shapes_given(model):
+    with pytest.raises(ValueError, match=r"mean must be \[3\] and cov \[3, 3\], got \(3,\) and \(2, 2\)") as err:
+        model.predict_moments(torch.zeros(3, dtype=F64), torch.eye(2, dtype=F64), 0)
+    _one_line(err)
+
+
 @pytest.mark.parametrize("inducing", [[-1, 0, 1], [0.7, 1.9, 3.2], [0, 0, 1], [], [0, 1, 99], [[0, 1]], "0"])
 def test_bad_inducing_indices_get_one_line(model, inducing):
     with pytest.raises(ValueError, match="inducing must be distinct integer indices") as err:
@@ -310,3 +316,30 @@ def test_large_or_odd_values_get_a_one_line_value_error(build):
     with pytest.raises(ValueError) as err:
         build()
     _one_line(err)
+
+
+def test_every_error_is_a_fleet_rl_error_and_keeps_its_builtin_kind():
+    """``except fleet_rl.FleetRLError`` catches every error of the library; a bad value is still a
+    ``ValueError``, a numerical failure a ``FloatingPointError``, a failed run a ``RuntimeError``."""
+    import fleet_rl
+    from fleet_rl.models.exact_mll import CholeskyError
+    from fleet_rl.models.moments import MomentMatchingError
+    from fleet_rl.pilco.rollout import RolloutError
+
+    builtin = {
+        fleet_rl.ConfigError: ValueError,
+        fleet_rl.NumericalError: FloatingPointError,
+        fleet_rl.RunFailedError: RuntimeError,
+        CholeskyError: FloatingPointError,
+        MomentMatchingError: FloatingPointError,
+        RolloutError: FloatingPointError,
+    }
+    for error, kind in builtin.items():
+        assert issubclass(error, fleet_rl.FleetRLError) and issubclass(error, kind), error
+    assert issubclass(fleet_rl.RunDirectoryError, fleet_rl.FleetRLError)
+    assert {e.__name__ for e in builtin if e.__module__ == "fleet_rl.errors"} <= set(fleet_rl.__all__)
+    from fleet_rl.fleet.agents import make_fleet_env
+
+    with pytest.raises(fleet_rl.FleetRLError, match="agent 1") as excinfo:  # a real one: a negative mass
+        make_fleet_env("pendulum", [{"mass": 1.0}, {"mass": -1.0}])
+    _one_line(excinfo)

@@ -27,9 +27,9 @@ import importlib
 _EXPORTS = {
     "EXPERIMENTS": "config",
     "Config": "config",
-    "DataSharing": "config",
+    "DataSharing": "sharing",
     "FleetEnv": "agents",
-    "Policies": "config",
+    "Policies": "sharing",
     "Seeding": "trial",
     "Trial": "trial",
     "TrialSetup": "trial",

@@ -24,7 +24,6 @@ An experiment (``docs/design.md``, "Experiments") is a configuration of one loop
 
 import inspect
 from dataclasses import dataclass, field
-from enum import Enum
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +31,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import II
 
 from fleet_rl.envs.fleet import EnvName
+from fleet_rl.fleet.sharing import DataSharing, Policies
 from fleet_rl.models.dependent_gp import Coupling, DependentGP
 from fleet_rl.pilco.loop import make_policy
 from fleet_rl.pilco.policy import PolicyForm, Squash
@@ -59,19 +59,6 @@ __all__ = [
 EXPERIMENTS: tuple[str, ...] = tuple(
     sorted(p.stem for p in (Path(__file__).resolve().parents[1] / "conf" / "experiment").glob("*.yaml"))
 )
-
-
-class Policies(str, Enum):
-    shared = "shared"
-    per_agent = "per_agent"
-
-
-class DataSharing(str, Enum):
-    all = "all"
-    own = "own"
-    most_similar = "most_similar"
-    top_k = "top_k"  # the learner plus the fleet.top_k agents most correlated with it
-    guarded = "guarded"  # all agents where that predicts the learner's newest samples better than its own only
 
 
 @dataclass

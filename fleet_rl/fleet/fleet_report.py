@@ -46,7 +46,14 @@ from fleet_rl.fleet.results import MATRICES_JSON, MEMBERS_CSV, atomic_write_text
 
 __all__ = ["STRATEGIES", "FLEET_CLAIMS_MD", "load_fleet_runs", "common_episode", "area_under_curve", "fleet_report"]
 
-STRATEGIES = ("independent", "pooled", "dependent", "top_k", "guarded")
+# the strategies are the files of the ``strategy`` config group, by name; ``independent``, the
+# baseline the others are compared with, first
+STRATEGIES: tuple[str, ...] = tuple(
+    sorted(
+        (p.stem for p in (Path(__file__).resolve().parents[1] / "conf" / "strategy").glob("*.yaml")),
+        key=lambda name: (name != "independent", name),
+    )
+)
 FLEET_CLAIMS_MD = "fleet_claims.md"
 TIME_FACTOR = 2.0  # target: per member-episode at N = 8 at most this times the single-agent run's
 MEMORY_SLOPE = 1.1  # "at most linear": log-log slope of the extra peak memory against N, with slack

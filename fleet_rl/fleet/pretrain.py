@@ -33,7 +33,7 @@ from fleet_rl.fleet.checkpoint import (
     save_state,
     stable_hash,
 )
-from fleet_rl.fleet.config import DataSharing, Policies
+from fleet_rl.fleet.sharing import DataSharing, Policies
 from fleet_rl.fleet.trial import Seeding, Trial, TrialSetup
 from fleet_rl.pilco.lockstep import lockstep_map, waiting_outside
 from fleet_rl.pilco.loop import Episode

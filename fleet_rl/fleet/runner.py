@@ -42,10 +42,11 @@ from fleet_rl.fleet.checkpoint import (
     read_checkpoint,
     save_state,
 )
-from fleet_rl.fleet.config import EXPERIMENTS, Config, DataSharing, Policies
+from fleet_rl.fleet.config import EXPERIMENTS, Config
 from fleet_rl.fleet.pretrain import fleet_samples
 from fleet_rl.fleet.provenance import code_version
 from fleet_rl.fleet.results import EPISODES_CSV, MEMBERS_CSV, write_csv, write_results
+from fleet_rl.fleet.sharing import DataSharing, Policies
 from fleet_rl.fleet.trial import Seeding, Trial, TrialSetup
 from fleet_rl.memory import keep_freed_memory
 from fleet_rl.pilco.lockstep import lockstep_map

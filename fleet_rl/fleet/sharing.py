@@ -13,12 +13,29 @@
 
 from __future__ import annotations
 
+from enum import Enum
+
 import numpy as np
 import torch
 
-from fleet_rl.fleet.config import DataSharing
+__all__ = ["Policies", "DataSharing", "candidate_agents", "correlation_matrix", "most_similar", "top_partners"]
 
-__all__ = ["candidate_agents", "correlation_matrix", "most_similar", "top_partners"]
+
+class Policies(str, Enum):
+    """Who owns a policy: one ``shared`` by every learner, or one ``per_agent``."""
+
+    shared = "shared"
+    per_agent = "per_agent"
+
+
+class DataSharing(str, Enum):
+    """Which agents' samples a learner's model is fitted on (the module docstring)."""
+
+    all = "all"
+    own = "own"
+    most_similar = "most_similar"
+    top_k = "top_k"
+    guarded = "guarded"
 
 
 def candidate_agents(mode: DataSharing, owner: int, available: list[int]) -> tuple[int, ...]:

@@ -24,9 +24,16 @@ from omegaconf import DictConfig
 
 from fleet_rl.fleet.agents import FleetEnv
 from fleet_rl.fleet.checkpoint import episodes_from_state, episodes_to_state, rng_state, set_rng_state
-from fleet_rl.fleet.config import Coupling, DataSharing, Policies
 from fleet_rl.fleet.guard import guard_shares, heldout_log_likelihood, holdout_split
-from fleet_rl.fleet.sharing import candidate_agents, correlation_matrix, most_similar, top_partners
+from fleet_rl.fleet.sharing import (
+    DataSharing,
+    Policies,
+    candidate_agents,
+    correlation_matrix,
+    most_similar,
+    top_partners,
+)
+from fleet_rl.models.dependent_gp import Coupling
 from fleet_rl.pilco.lockstep import lockstep_map
 from fleet_rl.pilco.loop import Episode, run_episode, transitions
 from fleet_rl.pilco.search import optimise_with_restarts

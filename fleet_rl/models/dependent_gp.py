@@ -181,7 +181,6 @@ class DependentGP(torch.nn.Module):
         self._gp: _BatchedExactGP | None = None
         self._posterior: Posterior | None = None
         self._input_std: torch.Tensor | None = None
-        self.predict_chunk = 1024
 
     # ------------------------------------------------------------------ data and modules
     def _check_data(self, inputs, targets, agents):
@@ -507,13 +506,14 @@ class DependentGP(torch.nn.Module):
             self._posterior = exact_posterior(self)
         return self._posterior
 
-    def predict(self, inputs, agent, observation_noise: bool = False):
+    def predict(self, inputs, agent, observation_noise: bool = False, chunk: int = 1024):
         """The exact posterior of each output at deterministic inputs for an agent.
 
         Args:
             inputs: ``[m, D]`` test inputs.
             agent: an ``int`` or a ``[m]`` long tensor of agent indices.
             observation_noise: add the noise variance (predict observations, not the latent).
+            chunk: test inputs per block (bounds the ``[E, n, chunk]`` cross-kernel held at once).
 
         Returns:
             ``(mean [m, E], var [m, E])``.
@@ -527,7 +527,8 @@ class DependentGP(torch.nn.Module):
         a = a.expand(x.shape[0]) if a.dim() == 0 else a
         if a.shape != (x.shape[0],):
             raise ValueError(f"agent must be an int or a [{x.shape[0]}] tensor, got shape {tuple(a.shape)}")
-        return exact_predict(self, x, a, observation_noise, self.predict_chunk)
+        chunk = integer(chunk, "chunk", minimum=1)
+        return exact_predict(self, x, a, observation_noise, chunk)
 
     # ------------------------------------------------------------------ moment matching
     def uses_sparse(self) -> bool:
@@ -630,9 +631,11 @@ class DependentGP(torch.nn.Module):
         """
         m = torch.as_tensor(mean, dtype=torch.float64)
         s = torch.as_tensor(cov, dtype=torch.float64)
-        single = m.dim() == 1
+        self._require_data()
+        single, d = m.dim() == 1, self.train_inputs.shape[1]
+        if single and (m.shape != (d,) or s.shape != (d, d)):
+            raise ValueError(f"mean must be [{d}] and cov [{d}, {d}], got {tuple(m.shape)} and {tuple(s.shape)}")
         m, s = (m.unsqueeze(0), s.unsqueeze(0)) if single else (m, s)
-        d = self.train_inputs.shape[1]
         check_gaussian_batch(m, s, d)
         observation_noise = flag(observation_noise, "observation_noise")
         agent, sparse = self._agent_index(agent), self.uses_sparse() if sparse is None else flag(sparse, "sparse")

@@ -172,7 +172,7 @@ def pilco(
     from omegaconf import OmegaConf
 
     from fleet_rl.fleet.agents import FleetEnv
-    from fleet_rl.fleet.config import DataSharing, Policies
+    from fleet_rl.fleet.sharing import DataSharing, Policies
     from fleet_rl.fleet.trial import Seeding, Trial, TrialSetup
 
     name = getattr(getattr(env, "spec", None), "id", None) or type(env).__name__
