@@ -220,3 +220,14 @@ def test_areas_of_unfinished_runs_cover_only_the_episodes_every_run_has():
     assert (auc[auc["strategy"] == "independent"]["auc"] == 2.0).all()
     assert (auc[auc["strategy"] == "pooled"]["auc"] == 4.0).all()
     assert (area_under_curve(df).query("strategy == 'independent'")["auc"] == 5.0).all()
+
+
+def test_a_claim_without_a_common_learned_episode_says_so_not_that_it_was_not_run():
+    from fleet_rl.fleet.fleet_report import _claim_guard, _claim_sharing
+
+    empty = pd.DataFrame(columns=["strategy", "seed", "agent", "auc"])
+    both = {"dependent", "independent"}
+    assert "no learned episode finished by every run yet" in _claim_sharing(pd.DataFrame(), both)
+    assert "| not run |" in _claim_sharing(pd.DataFrame(), {"independent"})
+    assert "| not run |" in _claim_guard(empty, None, {"independent", "dependent"})
+    assert "no learned episode" in _claim_guard(empty, None, {"independent", "guarded"})

@@ -118,9 +118,15 @@ def _verdict(ok: bool | None) -> str:
     return "not measured" if ok is None else ("**holds**" if ok else "**fails**")
 
 
-def _claim_sharing(fleet_auc: pd.DataFrame) -> str:
+def _missing(needed: set[str], ran: set[str]) -> str:
+    """Why a claim over the strategies ``needed`` has no areas: not run, or no learned episode in common yet."""
+    return "not run" if not needed <= ran else "no learned episode finished by every run yet"
+
+
+def _claim_sharing(fleet_auc: pd.DataFrame, ran: set[str]) -> str:
+    rule = "sharing helps: dependent > independent (fleet-mean area, paired p < 0.05)"
     if not {"dependent", "independent"} <= set(fleet_auc.columns):
-        return "| sharing helps: dependent > independent (fleet-mean area, paired p < 0.05) | not run | not measured |"
+        return f"| {rule} | {_missing({'dependent', 'independent'}, ran)} | not measured |"
     n, diff, p = _paired(fleet_auc["dependent"], fleet_auc["independent"])
     dep, ind = fleet_auc["dependent"].dropna(), fleet_auc["independent"].dropna()
     ours = (
@@ -128,14 +134,13 @@ def _claim_sharing(fleet_auc: pd.DataFrame) -> str:
         f"independent {_fmt(ind.mean(), ci95(ind))}; difference {diff:.2f} (paired p = {_p(p)})"
     )
     ok = n >= 2 and diff > 0 and p < ALPHA
-    return f"| sharing helps: dependent > independent (fleet-mean area, paired p < 0.05) | {ours} | {_verdict(ok)} |"
+    return f"| {rule} | {ours} | {_verdict(ok)} |"
 
 
-def _claim_guard(auc: pd.DataFrame, members: pd.DataFrame | None) -> str:
+def _claim_guard(auc: pd.DataFrame, members: pd.DataFrame | None, ran: set[str]) -> str:
     rule = "the guard protects: no member significantly worse under guarded than independent"
-    have = set(auc["strategy"])
-    if not {"guarded", "independent"} <= have:
-        return f"| {rule} | not run | not measured |"
+    if not {"guarded", "independent"} <= set(auc["strategy"]):
+        return f"| {rule} | {_missing({'guarded', 'independent'}, ran)} | not measured |"
     parts, worse = [], []
     for agent, part in auc.groupby("agent"):
         t = part.pivot(index="seed", columns="strategy", values="auc")
@@ -262,8 +267,8 @@ def fleet_report(root: str | Path, out: str | Path | None = None, bench_csv: str
         "",
         "| target | ours | verdict |",
         "|---|---|---|",
-        _claim_sharing(fleet_auc),
-        _claim_guard(auc, members),
+        _claim_sharing(fleet_auc, set(df["strategy"])),
+        _claim_guard(auc, members, set(df["strategy"])),
         *_claims_scale(bench),
         "",
     ]
