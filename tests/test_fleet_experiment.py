@@ -222,12 +222,25 @@ def test_areas_of_unfinished_runs_cover_only_the_episodes_every_run_has():
     assert (area_under_curve(df).query("strategy == 'independent'")["auc"] == 5.0).all()
 
 
-def test_a_claim_without_a_common_learned_episode_says_so_not_that_it_was_not_run():
+def test_each_claim_compares_its_two_strategies_over_the_episodes_both_have():
     from fleet_rl.fleet.fleet_report import _claim_guard, _claim_sharing
 
-    empty = pd.DataFrame(columns=["strategy", "seed", "agent", "auc"])
-    both = {"dependent", "independent"}
-    assert "no learned episode finished by every run yet" in _claim_sharing(pd.DataFrame(), both)
-    assert "| not run |" in _claim_sharing(pd.DataFrame(), {"independent"})
-    assert "| not run |" in _claim_guard(empty, None, {"independent", "dependent"})
-    assert "no learned episode" in _claim_guard(empty, None, {"independent", "guarded"})
+    def rows(strategy, episodes, value):
+        return [
+            {"strategy": strategy, "seed": seed, "agent": agent, "episode": e, "return": value + seed * agent}
+            for seed in range(3)
+            for agent in range(2)
+            for e in range(episodes + 1)
+        ]
+
+    df = pd.DataFrame(rows("independent", 5, 1.0) + rows("dependent", 2, 2.0) + rows("pooled", 0, 3.0))
+    sharing = _claim_sharing(df, 5)  # pooled, at episode 0, does not hold the pair back
+    assert "learned episodes 1–2 (3 trials)" in sharing and "difference 2.00" in sharing, sharing
+    assert sharing.endswith("| **holds** so far |"), sharing
+    assert "| not run |" in _claim_guard(df, None, 5)
+    df = pd.concat([df, pd.DataFrame(rows("guarded", 0, 1.0))], ignore_index=True)
+    assert "| no learned episode finished by both yet |" in _claim_guard(df, None, 5)
+    early = pd.DataFrame(rows("independent", 5, 1.0) + rows("dependent", 0, 2.0))
+    assert "| no learned episode finished by both yet |" in _claim_sharing(early, 5)
+    finished = pd.DataFrame(rows("independent", 5, 1.0) + rows("dependent", 5, 1.0))
+    assert _claim_sharing(finished, 5).endswith("| **fails** |")  # equal areas: no "so far" once finished

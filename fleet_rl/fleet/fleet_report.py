@@ -12,8 +12,8 @@ seeds each) and writes
   (the ``dependent`` strategy's learned ``[N, N]`` C at the last episode, mean over trials);
 * ``fleet_claims.md``: the fleet experiment's targets, each measured and given a verdict by a stated
   rule. Areas are taken over the learned episodes that every run has finished
-  (:func:`common_episode`), so that a report of runs still in progress compares like with like and
-  says which runs are behind:
+  (:func:`common_episode`), and each claim's over those its two strategies have both finished, so
+  that a report of runs still in progress compares like with like and says which runs are behind:
 
   1. *sharing helps*: ``dependent``'s fleet-mean area under the return curve is higher than
      ``independent``'s with a two-sided paired t-test over trials, p < 0.05;
@@ -114,33 +114,46 @@ def _p(p: float) -> str:
     return "n/a" if math.isnan(p) else (f"{p:.2g}" if p < 0.001 else f"{p:.3f}")
 
 
-def _verdict(ok: bool | None) -> str:
-    return "not measured" if ok is None else ("**holds**" if ok else "**fails**")
+def _verdict(ok: bool | None, so_far: bool = False) -> str:
+    """``so_far``: measured on runs that have not reached their last episode (the verdict may change)."""
+    word = "not measured" if ok is None else ("**holds**" if ok else "**fails**")
+    return f"{word} so far" if so_far and ok is not None else word
 
 
-def _missing(needed: set[str], ran: set[str]) -> str:
-    """Why a claim over the strategies ``needed`` has no areas: not run, or no learned episode in common yet."""
-    return "not run" if not needed <= ran else "no learned episode finished by every run yet"
+def _pair_areas(df: pd.DataFrame, a: str, b: str) -> tuple[pd.DataFrame, int, str | None]:
+    """``(areas [strategy, seed, agent, auc], last, why_not)`` of strategies ``a`` and ``b`` over the
+    learned episodes ``1 ... last`` both have finished; ``why_not`` says why there are none."""
+    ran = set(df["strategy"])
+    if not {a, b} <= ran:
+        return pd.DataFrame(columns=["strategy", "seed", "agent", "auc"]), 0, "not run"
+    pair = df[df["strategy"].isin([a, b])]
+    last = common_episode(pair)
+    if last < 1:
+        return pd.DataFrame(columns=["strategy", "seed", "agent", "auc"]), 0, "no learned episode finished by both yet"
+    return area_under_curve(pair, last), last, None
 
 
-def _claim_sharing(fleet_auc: pd.DataFrame, ran: set[str]) -> str:
+def _claim_sharing(df: pd.DataFrame, final: int) -> str:
     rule = "sharing helps: dependent > independent (fleet-mean area, paired p < 0.05)"
-    if not {"dependent", "independent"} <= set(fleet_auc.columns):
-        return f"| {rule} | {_missing({'dependent', 'independent'}, ran)} | not measured |"
+    auc, last, why_not = _pair_areas(df, "dependent", "independent")
+    if why_not:
+        return f"| {rule} | {why_not} | not measured |"
+    fleet_auc = auc.groupby(["strategy", "seed"])["auc"].mean().unstack("strategy")
     n, diff, p = _paired(fleet_auc["dependent"], fleet_auc["independent"])
     dep, ind = fleet_auc["dependent"].dropna(), fleet_auc["independent"].dropna()
     ours = (
-        f"fleet-mean area under the return curve ({n} trials): dependent {_fmt(dep.mean(), ci95(dep))}, "
+        f"fleet-mean area over learned episodes 1–{last} ({n} trials): dependent {_fmt(dep.mean(), ci95(dep))}, "
         f"independent {_fmt(ind.mean(), ci95(ind))}; difference {diff:.2f} (paired p = {_p(p)})"
     )
     ok = n >= 2 and diff > 0 and p < ALPHA
-    return f"| {rule} | {ours} | {_verdict(ok)} |"
+    return f"| {rule} | {ours} | {_verdict(ok, last < final)} |"
 
 
-def _claim_guard(auc: pd.DataFrame, members: pd.DataFrame | None, ran: set[str]) -> str:
+def _claim_guard(df: pd.DataFrame, members: pd.DataFrame | None, final: int) -> str:
     rule = "the guard protects: no member significantly worse under guarded than independent"
-    if not {"guarded", "independent"} <= set(auc["strategy"]):
-        return f"| {rule} | {_missing({'guarded', 'independent'}, ran)} | not measured |"
+    auc, last, why_not = _pair_areas(df, "guarded", "independent")
+    if why_not:
+        return f"| {rule} | {why_not} | not measured |"
     parts, worse = [], []
     for agent, part in auc.groupby("agent"):
         t = part.pivot(index="seed", columns="strategy", values="auc")
@@ -152,8 +165,11 @@ def _claim_guard(auc: pd.DataFrame, members: pd.DataFrame | None, ran: set[str])
     if members is not None and "actuation" in members:
         odd = members.index[members["actuation"].fillna(1.0) != 1.0].tolist()
         name = f"; member {', '.join(map(str, odd))} is the dissimilar one" if odd else ""
-    ours = f"guarded − independent area per member: {'; '.join(parts)}{name}; significantly worse: {worse or 'none'}"
-    return f"| {rule} | {ours} | {_verdict(not worse)} |"
+    ours = (
+        f"guarded − independent area over learned episodes 1–{last} per member: {'; '.join(parts)}{name}; "
+        f"significantly worse: {worse or 'none'}"
+    )
+    return f"| {rule} | {ours} | {_verdict(not worse, last < final)} |"
 
 
 def _claims_scale(bench: pd.DataFrame | None) -> list[str]:
@@ -189,7 +205,11 @@ def _unfinished(df: pd.DataFrame, last: int, final: int) -> str:
     reached = df.groupby(["strategy", "seed", "agent"])["episode"].max().groupby("strategy").min()
     behind = ", ".join(f"{s} at episode {int(e)}" for s, e in reached.items() if e < final)
     covered = f"learned episodes 1–{last} only" if last >= 1 else "no learned episode yet"
-    return f"**Not finished**: the runs go to episode {final}, and {behind}; every area and verdict covers {covered}."
+    return (
+        f"**Not finished**: the runs go to episode {final}, and {behind}. The fleet-mean areas above cover "
+        f"{covered}; each claim covers the learned episodes its two strategies have both finished, and its "
+        "verdict is marked *so far* until they reach the last."
+    )
 
 
 def _save(fig: Figure, path: Path) -> Path:
@@ -267,8 +287,8 @@ def fleet_report(root: str | Path, out: str | Path | None = None, bench_csv: str
         "",
         "| target | ours | verdict |",
         "|---|---|---|",
-        _claim_sharing(fleet_auc, set(df["strategy"])),
-        _claim_guard(auc, members, set(df["strategy"])),
+        _claim_sharing(df, final),
+        _claim_guard(df, members, final),
         *_claims_scale(bench),
         "",
     ]
