@@ -1,0 +1,6 @@
+- +experiment=fleet
+- strategy=guarded
+- seed=0
+- trials=10
+- threads=1
+- progress=false
