@@ -223,7 +223,7 @@ def test_areas_of_unfinished_runs_cover_only_the_episodes_every_run_has():
 
 
 def test_each_claim_compares_its_two_strategies_over_the_episodes_both_have():
-    from fleet_rl.fleet.fleet_report import _claim_guard, _claim_sharing
+    from fleet_rl.fleet.fleet_report import _claim_guard, _claim_sharing, _unfinished
 
     def rows(strategy, episodes, value):
         return [
@@ -244,3 +244,5 @@ def test_each_claim_compares_its_two_strategies_over_the_episodes_both_have():
     assert "| no learned episode finished by both yet |" in _claim_sharing(early, 5)
     finished = pd.DataFrame(rows("independent", 5, 1.0) + rows("dependent", 5, 1.0))
     assert _claim_sharing(finished, 5).endswith("| **fails** |")  # equal areas: no "so far" once finished
+    line = _unfinished(df, common_episode(df), 5)
+    assert "short of it: dependent at episode 2, guarded at episode 0, pooled at episode 0; not started: top_k." in line

@@ -203,10 +203,14 @@ def _planned_episodes(root: str | Path) -> int:
 
 def _unfinished(df: pd.DataFrame, last: int, final: int) -> str:
     reached = df.groupby(["strategy", "seed", "agent"])["episode"].max().groupby("strategy").min()
-    behind = ", ".join(f"{s} at episode {int(e)}" for s, e in reached.items() if e < final)
+    order = [s for s in STRATEGIES if s in reached.index] + [s for s in reached.index if s not in STRATEGIES]
+    behind = ", ".join(f"{s} at episode {int(reached[s])}" for s in order if reached[s] < final)
+    missing = [s for s in STRATEGIES if s not in reached.index]
+    not_started = f"; not started: {', '.join(missing)}" if missing else ""
     covered = f"learned episodes 1–{last} only" if last >= 1 else "no learned episode yet"
     return (
-        f"**Not finished**: the runs go to episode {final}, and {behind}. The fleet-mean areas above cover "
+        f"**Not finished**: the runs go to episode {final}; short of it: {behind}{not_started}. "
+        "The fleet-mean areas above cover "
         f"{covered}; each claim covers the learned episodes its two strategies have both finished, and its "
         "verdict is marked *so far* until they reach the last."
     )
