@@ -1,0 +1,6 @@
+- +experiment=fleet
+- strategy=top_k
+- seed=0
+- trials=10
+- threads=1
+- progress=false
