@@ -19,7 +19,7 @@ what ``optim.compile=true`` runs), after the compilation, whose time it prints.
 from __future__ import annotations
 
 import argparse
-import dataclasses
+import contextlib
 import time
 from pathlib import Path
 
@@ -80,8 +80,6 @@ def _torchrl_step(n: int, repeats: int):
         from torchrl.modules.models import GPWorldModel
     except ImportError:
         return None
-    from fleet_rl.models.moments import moment_match, prepare
-
     e, f = 4, 1
     g = torch.Generator().manual_seed(0)
     x = torch.randn(n, e + f, generator=g, dtype=torch.float64)
@@ -109,13 +107,11 @@ def _torchrl_step(n: int, repeats: int):
         },
         batch_size=[],
     )
-    # TorchRL adds the noise variance to the predicted covariance
-    terms = prepare(dataclasses.replace(model.predictive_terms(0, sparse=False), noise_var=sn2))
 
-    def ours():
-        dm, ds, v = moment_match(terms, mt[None], st[None], observation_noise=True)
-        cross = (st[None] @ v)[:, :e]
-        return mt[:e] + dm[0], (sx + ds + cross + cross.mT)[0]
+    def ours():  # the public call; TorchRL adds the noise variance to the predicted covariance
+        dm, ds, cross = model.predict_moments(mt, st, agent=0, observation_noise=True)
+        cross = cross[:e]
+        return mt[:e] + dm, sx + ds + cross + cross.mT
 
     with torch.no_grad():
         t_ours = _timed(ours, repeats)
@@ -156,7 +152,6 @@ def _moments_at(n: int, threads: int, horizon: int, repeats: int, allocator: str
     ``compile=True`` (:func:`fleet_rl.pilco.rollout.compiled_advance`), after its compilation.
     """
     from fleet_rl.memory import keep_freed_memory
-    from fleet_rl.models.moments import moment_match, prepare
     from fleet_rl.pilco.policy import RBFPolicy
     from fleet_rl.pilco.rollout import TaskSpec, rollout
 
@@ -172,11 +167,11 @@ def _moments_at(n: int, threads: int, horizon: int, repeats: int, allocator: str
     lines = []
     modes = [("exact", False)] + ([("sparse", True)] if model.uses_sparse() else [])
     for label, sparse in modes:
-        terms = prepare(model.predictive_terms(0, sparse=sparse))
-        m = torch.zeros(1, spec_inputs, dtype=torch.float64)
-        s = 0.1 * torch.eye(spec_inputs, dtype=torch.float64).unsqueeze(0)
-        with torch.no_grad():
-            fwd = _timed(lambda terms=terms, m=m, s=s: moment_match(terms, m, s), repeats)
+        terms = model.predictive_terms(0, sparse=sparse)
+        m = torch.zeros(spec_inputs, dtype=torch.float64)
+        s = 0.1 * torch.eye(spec_inputs, dtype=torch.float64)
+        with torch.no_grad():  # the public call, its prepared terms kept between calls
+            fwd = _timed(lambda m=m, s=s, sparse=sparse: model.predict_moments(m, s, agent=0, sparse=sparse), repeats)
         pol = RBFPolicy(len(spec.policy_inputs), 1, spec.u_max, 10, generator=g)
 
         def fwd_bwd(pol=pol, terms=terms, compile=False):
@@ -185,7 +180,7 @@ def _moments_at(n: int, threads: int, horizon: int, repeats: int, allocator: str
             r.sum().backward()
 
         fb = _timed(fwd_bwd, max(1, repeats // 2))
-        size = f"M={terms.terms.inputs.shape[0]}" if sparse else "full"
+        size = f"M={terms.inputs.shape[0]}" if sparse else "full"
         line = (
             f"  n={n:5d} {label:6s} ({size}, {allocator} allocator): moment matching forward {fwd * 1e3:7.2f} ms/step; "
             f"rollout forward+backward {fb / h * 1e3:7.2f} ms/step ({h} steps)"
@@ -339,7 +334,7 @@ def bench_batch(args) -> None:
     :class:`~fleet_rl.pilco.policy.PolicyBatch`). Ends with the process's peak resident memory.
     """
     from fleet_rl.memory import keep_freed_memory
-    from fleet_rl.models.moments import Q_CHUNK_ELEMENTS, prepare, q_block_elements, stack_terms
+    from fleet_rl.models.moments import q_block_elements, stack_terms
     from fleet_rl.pilco.policy import PolicyBatch, RBFPolicy
     from fleet_rl.pilco.rollout import TaskSpec, rollout
 
@@ -350,7 +345,7 @@ def bench_batch(args) -> None:
     print(f"batch: pendulum rollouts, {args.horizon} steps, float64, {args.threads} threads, best of {args.repeats}")
     for n in args.n:
         g = torch.Generator().manual_seed(0)
-        terms = prepare(_synthetic_gp(2, n, d, e).predictive_terms(0, sparse=False))
+        terms = _synthetic_gp(2, n, d, e).predictive_terms(0, sparse=False)
         pol = RBFPolicy(len(spec.policy_inputs), 1, spec.u_max, 10, generator=g)
         per = {}
         for b in (1, args.batch):
@@ -373,10 +368,10 @@ def bench_batch(args) -> None:
             r.sum().backward()
 
         # each Q block bound in turn, round after round (a machine's speed can drift): best per bound
-        bounds, best = args.q_chunk or [Q_CHUNK_ELEMENTS], {}
+        bounds, best = args.q_chunk or [None], {}  # None: the library's default bound
         for _ in range(args.repeats if len(bounds) > 1 else 1):
             for q in bounds:
-                with q_block_elements(q):
+                with q_block_elements(q) if q is not None else contextlib.nullcontext():
                     t = _timed(problems_fwd_bwd, 1 if len(bounds) > 1 else args.repeats) / args.batch
                 best[q] = min(best.get(q, float("inf")), t)
         per_problem = best[bounds[0]]

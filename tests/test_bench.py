@@ -32,6 +32,37 @@ def test_bench_batch_times_each_q_block_bound():
     assert "peak resident memory of the process" in out
 
 
+def test_bench_batch_runs_with_the_default_q_block_bound():
+    out = _bench("batch", "--n", "12", "--batch", "2", "--horizon", "2", "--repeats", "1").stdout
+    assert re.search(rf"n=  12: B=1 +{NUMBER} ms per rollout; B=2 .* 2 problems +{NUMBER} ms per problem", out)
+    assert "Q blocks" not in out
+
+
+def test_bench_moments_times_the_public_call_and_the_rollout():
+    out = _bench(
+        "moments",
+        "--n",
+        "30",
+        "--horizon",
+        "2",
+        "--repeats",
+        "1",
+        "--threads",
+        "1",
+        "--allocator",
+        "keep",
+        "--no-compiled",
+        "--torchrl-max-n",
+        "0",
+    ).stdout
+    assert re.search(
+        rf"n=   30 exact  \(full, keep allocator\): moment matching forward +{NUMBER} ms/step; "
+        rf"rollout forward\+backward +{NUMBER} ms/step \(2 steps\)",
+        out,
+    )
+    assert "n=   30: TorchRL skipped" in out
+
+
 def test_bench_fit_times_the_dependent_gp_fit():
     out = _bench("fit", "--n", "40", "--iterations", "2", "--repeats", "1", "--threads", "1").stdout
     assert re.search(NUMBER, out)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import torch
 
+__all__ = ["sample_icm"]
+
 
 def sample_icm(
     correlation: torch.Tensor,
