@@ -246,3 +246,7 @@ def test_each_claim_compares_its_two_strategies_over_the_episodes_both_have():
     assert _claim_sharing(finished, 5).endswith("| **fails** |")  # equal areas: no "so far" once finished
     line = _unfinished(df, common_episode(df), 5)
     assert "short of it: dependent at episode 2, guarded at episode 0, pooled at episode 0; not started: top_k." in line
+    complete = pd.DataFrame(sum((rows(s, 5, 1.0) for s in ["independent", "pooled", "dependent", "top_k"]), []))
+    assert _unfinished(complete, 5, 5) == "**Not finished**: every run present reached episode 5; not started: guarded."
+    every = pd.concat([complete, pd.DataFrame(rows("guarded", 5, 1.0))], ignore_index=True)
+    assert _unfinished(every, 5, 5) is None

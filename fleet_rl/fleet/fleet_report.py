@@ -201,16 +201,22 @@ def _planned_episodes(root: str | Path) -> int:
     return max(planned, default=0)
 
 
-def _unfinished(df: pd.DataFrame, last: int, final: int) -> str:
+def _unfinished(df: pd.DataFrame, last: int, final: int) -> str | None:
+    """The report's line on runs short of episode ``final`` and strategies with no run; ``None`` if neither."""
     reached = df.groupby(["strategy", "seed", "agent"])["episode"].max().groupby("strategy").min()
     order = [s for s in STRATEGIES if s in reached.index] + [s for s in reached.index if s not in STRATEGIES]
     behind = ", ".join(f"{s} at episode {int(reached[s])}" for s in order if reached[s] < final)
     missing = [s for s in STRATEGIES if s not in reached.index]
-    not_started = f"; not started: {', '.join(missing)}" if missing else ""
+    if not behind and not missing:
+        return None
+    not_started = f"not started: {', '.join(missing)}." if missing else ""
+    if not behind:
+        return f"**Not finished**: every run present reached episode {final}; {not_started}"
     covered = f"learned episodes 1–{last} only" if last >= 1 else "no learned episode yet"
     return (
-        f"**Not finished**: the runs go to episode {final}; short of it: {behind}{not_started}. "
-        "The fleet-mean areas above cover "
+        f"**Not finished**: the runs go to episode {final}; short of it: {behind}"
+        + (f"; {not_started} " if missing else ". ")
+        + "The fleet-mean areas above cover "
         f"{covered}; each claim covers the learned episodes its two strategies have both finished, and its "
         "verdict is marked *so far* until they reach the last."
     )
@@ -278,6 +284,7 @@ def fleet_report(root: str | Path, out: str | Path | None = None, bench_csv: str
     area = ", ".join(
         f"{s} {_fmt(fleet_auc[s].dropna().mean(), ci95(fleet_auc[s].dropna()))}" for s in STRATEGIES if s in fleet_auc
     )
+    unfinished = _unfinished(df, last, final)
     lines = [
         f"# The fleet experiment: {size} pendulum members learning at once",
         "",
@@ -287,7 +294,7 @@ def fleet_report(root: str | Path, out: str | Path | None = None, bench_csv: str
         f"Fleet-mean area over learned episodes 1–{last} (mean ± 95% CI over trials): {area}."
         if last >= 1
         else "No learned episode is finished by every run yet.",
-        *([] if last == final else ["", _unfinished(df, last, final)]),
+        *([] if unfinished is None else ["", unfinished]),
         "",
         "| target | ours | verdict |",
         "|---|---|---|",
