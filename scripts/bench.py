@@ -109,7 +109,7 @@ def _torchrl_step(n: int, repeats: int):
     )
 
     def ours():  # the public call; TorchRL adds the noise variance to the predicted covariance
-        dm, ds, cross = model.predict_moments(mt, st, agent=0, observation_noise=True)
+        dm, ds, cross = model.predict_moments(mt, st, agent=0, observation_noise=True, sparse=False)
         cross = cross[:e]
         return mt[:e] + dm, sx + ds + cross + cross.mT
 
