@@ -12,6 +12,7 @@ import numpy as np
 import pandas as pd
 
 from fleet_rl.fleet.claims import claims_report
+from fleet_rl.fleet.provenance import machine
 from fleet_rl.fleet.results import EPISODE_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,6 +64,7 @@ def test_quick_preset_runs_every_figure_collects_and_reports_and_a_rerun_skips(t
     assert sorted(pd.read_csv(out / "correlations.csv")["mass_b"].unique()) == [0.5, 1.0, 2.0]
     status = json.loads((out / "runs" / "naive" / "status.json").read_text())
     assert status["finished"] and len(status["code_versions"]) == 1
+    assert status["machines"] == [machine()]  # where it ran, whose rounding its rows carry
 
     before = {p: (out / p).read_bytes() for p in ("pendulum.csv", "cartpole.csv", "correlations.csv")}
     again = _reproduce(out)

@@ -42,3 +42,22 @@ def test_a_refused_run_closes_its_environments(tmp_path, monkeypatch):
         runner.run_experiment(_compose("+experiment=dependent_gp"), tmp_path)
     assert closed == ["dependent_gp"]
     assert not (tmp_path / "episodes.csv").exists()
+
+
+def test_a_run_records_every_machine_that_ran_part_of_it(tmp_path, monkeypatch):
+    """status.json's ``machines``: the machine of each process that ran part of the run, in order
+    (a resumed run on another CPU or library build continues with that machine's rounding)."""
+    import json
+
+    from fleet_rl.fleet import runner
+    from fleet_rl.fleet.provenance import machine
+
+    tiny = ["+experiment=target_only", "env=pendulum", "episodes=1", "horizon=3", "optim.iterations=1"]
+    tiny += ["model.fit_iterations=2", "threads=1", "progress=false", "optim.compile=false", "optim.restarts=0"]
+    runner.run_experiment(_compose(*tiny, "stop_after_episode=0"), tmp_path)
+    status = json.loads((tmp_path / "status.json").read_text())
+    assert status["machines"] == [machine()] and not status["finished"]
+    monkeypatch.setattr(runner, "machine", lambda: "another CPU; torch x (AVX512); gpytorch y; numpy z")
+    runner.run_experiment(_compose(*tiny), tmp_path)
+    status = json.loads((tmp_path / "status.json").read_text())
+    assert status["finished"] and status["machines"] == [machine(), runner.machine()]

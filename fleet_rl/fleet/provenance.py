@@ -2,18 +2,24 @@
 
 A run records the code version of every process that ran part of it (``status.json``'s
 ``code_versions``), so that a report built from many runs can say whether exactly one version of
-the code produced them. Only the code counts towards "dirty": the package (its configs
-included), the scripts and ``pyproject.toml``. Result files written into the checkout (``results/``,
-``outputs/``) do not.
+the code produced them. It also records the machine of every such process (``machines``: CPU,
+the instruction set torch dispatches to, library versions), because the same code, seed and data
+round differently on another CPU or library build, and a fit's optimiser carries a last-digit
+difference forward; a run resumed elsewhere continues with that machine's rounding.
+
+Only the code counts towards "dirty": the package (its configs included), the scripts and
+``pyproject.toml``. Result files written into the checkout (``results/``, ``outputs/``) do not.
 """
 
 from __future__ import annotations
 
 import functools
+import platform
 import subprocess
+from importlib import metadata
 from pathlib import Path
 
-__all__ = ["CODE_PATHS", "code_version"]
+__all__ = ["CODE_PATHS", "code_version", "machine"]
 
 # the paths, relative to the repository root, whose changes make a checkout "dirty"
 CODE_PATHS = ("fleet_rl", "scripts", "pyproject.toml")
@@ -39,3 +45,34 @@ def code_version() -> str:
         return "unknown"
     changed = _git("status", "--porcelain", "--", *CODE_PATHS)
     return commit + ("+dirty" if changed else "")
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown CPU"
+
+
+@functools.lru_cache(maxsize=1)
+def machine() -> str:
+    """One line naming what sets this process's rounding: the CPU model, the instruction set torch's
+    CPU kernels dispatch to, and the versions of torch, gpytorch and numpy, e.g.
+    ``"AMD EPYC; torch 2.13.0+cpu (AVX2); gpytorch 1.14; numpy 2.3.4"``. Computed once per process."""
+    import torch
+
+    def version(name: str) -> str:
+        try:
+            return metadata.version(name)
+        except metadata.PackageNotFoundError:
+            return "missing"
+
+    capability = torch.backends.cpu.get_cpu_capability()
+    return (
+        f"{_cpu_model()}; torch {torch.__version__} ({capability}); gpytorch {version('gpytorch')}; "
+        f"numpy {version('numpy')}"
+    )

@@ -155,5 +155,6 @@ def write_results(out_dir: Path, state: dict, sweep: bool) -> None:
             "rows": len(state["rows"]),
             "config_hash": state["config_hash"],
             "code_versions": state.get("code_versions", []),
+            "machines": state.get("machines", []),
         },
     )

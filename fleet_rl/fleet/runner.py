@@ -44,7 +44,7 @@ from fleet_rl.fleet.checkpoint import (
 )
 from fleet_rl.fleet.config import EXPERIMENTS, Config
 from fleet_rl.fleet.pretrain import fleet_samples
-from fleet_rl.fleet.provenance import code_version
+from fleet_rl.fleet.provenance import code_version, machine
 from fleet_rl.fleet.results import EPISODES_CSV, MEMBERS_CSV, write_csv, write_results
 from fleet_rl.fleet.sharing import DataSharing, Policies
 from fleet_rl.fleet.trial import Seeding, Trial, TrialSetup
@@ -237,7 +237,7 @@ def _new_state(h: str, trials: int) -> dict:
     slots = [
         {"rows": [], "correlation_rows": [], "matrices": [], "state": None, "samples": None} for _ in range(trials)
     ]
-    return {"format": FORMAT, "config_hash": h, "finished": False, "trials": slots, "code_versions": []}
+    return {"format": FORMAT, "config_hash": h, "finished": False, "trials": slots, "code_versions": [], "machines": []}
 
 
 def _flatten(state: dict) -> None:
@@ -402,12 +402,15 @@ def _run_locked(cfg: DictConfig, out_dir: Path, plan: ExperimentPlan, before_com
     versions = state["code_versions"]
     if not versions or versions[-1] != version:  # the code this process runs the rest of the run with
         versions.append(version)
+    machines = state.setdefault("machines", [])
+    if not machines or machines[-1] != machine():  # and the machine, whose rounding it gets
+        machines.append(machine())
     keep_freed_memory()  # glibc: reuse freed [n, n] blocks instead of faulting pages in again
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     if state["rows"]:
         log.info("%s %s: resuming after %d finished rows (%s)", plan.name, _seeds_text(cfg), len(state["rows"]), ckpt)
-    log.info("%s %s: code %s, config %s", plan.name, _seeds_text(cfg), version, h[:12])
+    log.info("%s %s: code %s, config %s, on %s", plan.name, _seeds_text(cfg), version, h[:12], machine())
 
     fixed = _fleet_samples(plan, sorted({seed for seed, _ in ids}))
     trials = []
