@@ -14,7 +14,7 @@ run() { name=$1; shift; python scripts/run.py "$@" $TINY hydra.run.dir="$OUT/run
 for e in upper_bound naive dependent_gp target_only all_agents most_similar; do run $e +experiment=$e; done
 run correlation_sweep +experiment=correlation_sweep 'mass_grid=[1.0,2.0]'
 run minimize +experiment=target_only env=pendulum trials=2 optim.method=minimize
-for s in independent pooled dependent top_k guarded; do run fleet_$s +experiment=fleet fleet.size=3 strategy=$s; done
+for s in independent pooled dependent top_k guarded guarded_returns; do run fleet_$s +experiment=fleet fleet.size=3 strategy=$s; done
 for d in "$OUT"/runs/*/; do
   python -c "import pandas as pd, sys; pd.read_csv(sys.argv[1]).drop(columns=['fit_seconds', 'policy_seconds']).to_csv(sys.argv[2], index=False)" "$d/episodes.csv" "$OUT/$(basename "$d").csv"
 done

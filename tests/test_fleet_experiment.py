@@ -94,13 +94,28 @@ def test_each_strategy_couples_the_members_as_documented(fleets):
             assert str(row["shared_with"]) == str(partner)
 
 
-def test_the_guard_shares_exactly_where_the_held_out_gain_is_positive(fleets):
-    rows, matrices = _run(fleets, "guarded")
+@pytest.mark.parametrize("guard", ["guarded", "guarded_returns"])
+def test_each_guard_shares_exactly_where_its_gain_is_positive(fleets, guard):
+    """``guarded``: the held-out log-density gain; ``guarded_returns``: the own GP's expected return
+    of the shared policy over that of the own policy."""
+    rows, matrices = _run(fleets, guard)
     learned = rows[rows["episode"] > 0]
     assert learned["guard_gain"].notna().all()
     for r in learned.itertuples():
         assert pd.isna(r.shared_with) != (r.guard_gain > 0)
     assert {m["role"] for m in matrices} >= {"guard", "plan"}
+
+
+def test_where_the_return_guard_keeps_the_own_policy_first_the_member_runs_what_it_runs_alone(fleets):
+    """At the first learned episode every member has the same data under every strategy, and the own
+    policy is the ``independent`` strategy's search (its model, its restart seeds): bit for bit."""
+    guarded, _ = _run(fleets, "guarded_returns")
+    alone, _ = _run(fleets, "independent")
+    both = guarded.merge(alone, on=["seed", "agent", "episode"], suffixes=("", "_alone"))
+    first = both[(both["episode"] == 1) & both["shared_with"].isna()]
+    assert len(first) > 0
+    assert (first["return"] == first["return_alone"]).all()
+    assert (first["predicted_return"] == first["predicted_return_alone"]).all()
 
 
 def test_the_fleet_command_writes_tables_figures_and_claims(fleets):
@@ -110,7 +125,8 @@ def test_the_fleet_command_writes_tables_figures_and_claims(fleets):
     table = pd.read_csv(fleets / "fleet_returns.csv")
     assert set(table["strategy"]) == set(STRATEGIES) and (table["n"] == 2).all()
     claims = (fleets / "fleet_claims.md").read_text()
-    assert "sharing helps" in claims and "the guard protects" in claims and "member 2 is the dissimilar one" in claims
+    assert "sharing helps" in claims and "member 2 is the dissimilar one" in claims
+    assert "under guarded than independent" in claims and "under guarded_returns than independent" in claims
     record = json.loads((fleets / "fleet_runs.json").read_text())
     assert record["trials"] == 2 and record["wall_seconds"] > 0
 
@@ -245,8 +261,9 @@ def test_each_claim_compares_its_two_strategies_over_the_episodes_both_have():
     finished = pd.DataFrame(rows("independent", 5, 1.0) + rows("dependent", 5, 1.0))
     assert _claim_sharing(finished, 5).endswith("| **fails** |")  # equal areas: no "so far" once finished
     line = _unfinished(df, common_episode(df), 5)
-    assert "short of it: dependent at episode 2, guarded at episode 0, pooled at episode 0; not started: top_k." in line
-    complete = pd.DataFrame(sum((rows(s, 5, 1.0) for s in ["independent", "pooled", "dependent", "top_k"]), []))
+    behind = "short of it: dependent at episode 2, guarded at episode 0, pooled at episode 0"
+    assert f"{behind}; not started: guarded_returns, top_k." in line
+    complete = pd.DataFrame(sum((rows(s, 5, 1.0) for s in STRATEGIES if s != "guarded"), []))
     assert _unfinished(complete, 5, 5) == "**Not finished**: every run present reached episode 5; not started: guarded."
     every = pd.concat([complete, pd.DataFrame(rows("guarded", 5, 1.0))], ignore_index=True)
     assert _unfinished(every, 5, 5) is None

@@ -1,7 +1,8 @@
 # fleet_rl experiments: python scripts/run.py +experiment=NAME [key=value ...]   (or: fleet-rl ...)
 # NAME: upper_bound, naive, dependent_gp, correlation_sweep (pendulum); target_only, all_agents,
 # most_similar (cart-pole); fleet (fleet.size members learning at once; strategy=independent, pooled,
-# dependent, top_k or guarded). Schema: fleet_rl/fleet/config.py (a misspelt key or wrong type fails).
+# dependent, top_k, guarded or guarded_returns). Schema: fleet_rl/fleet/config.py (a misspelt key or
+# wrong type fails).
 defaults:
   - fleet_rl_schema
   - env: pendulum

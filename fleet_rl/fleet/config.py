@@ -19,7 +19,7 @@ An experiment (``docs/design.md``, "Experiments") is a configuration of one loop
 * ``fleet``: ``+experiment=fleet`` builds ``env.agents`` from ``fleet.size`` members whose
   parameters spread evenly (:class:`FleetConfig`), all of them learners, and the ``strategy`` group
   sets ``experiment.data`` and ``model.coupling`` (``independent``, ``pooled``, ``dependent``,
-  ``top_k``, ``guarded``).
+  ``top_k``, ``guarded``, ``guarded_returns``).
 """
 
 import inspect

@@ -17,8 +17,9 @@ seeds each) and writes
 
   1. *sharing helps*: ``dependent``'s fleet-mean area under the return curve is higher than
      ``independent``'s with a two-sided paired t-test over trials, p < 0.05;
-  2. *the guard protects*: no member's area under ``guarded`` is lower than under ``independent``
-     with paired p < 0.05 (every member tested, the dissimilar one included);
+  2. *the guard protects*, for each guarded strategy (``guarded``, ``guarded_returns``): no
+     member's area under it is lower than under ``independent`` with paired p < 0.05 (every
+     member tested, the dissimilar one included);
   3. *scale in time* (from ``bench.py fleet --csv``): at N = 8 the wall time per member-episode is
      at most twice the single-agent run's;
   4. *scale in memory* (the same file): the peak memory above the single-agent run's grows at most
@@ -54,6 +55,7 @@ STRATEGIES: tuple[str, ...] = tuple(
         key=lambda name: (name != "independent", name),
     )
 )
+GUARDS = tuple(s for s in STRATEGIES if s.startswith("guarded"))  # the strategies the guard claim is about
 FLEET_CLAIMS_MD = "fleet_claims.md"
 TIME_FACTOR = 2.0  # target: per member-episode at N = 8 at most this times the single-agent run's
 MEMORY_SLOPE = 1.1  # "at most linear": log-log slope of the extra peak memory against N, with slack
@@ -149,15 +151,15 @@ def _claim_sharing(df: pd.DataFrame, final: int) -> str:
     return f"| {rule} | {ours} | {_verdict(ok, last < final)} |"
 
 
-def _claim_guard(df: pd.DataFrame, members: pd.DataFrame | None, final: int) -> str:
-    rule = "the guard protects: no member significantly worse under guarded than independent"
-    auc, last, why_not = _pair_areas(df, "guarded", "independent")
+def _claim_guard(df: pd.DataFrame, members: pd.DataFrame | None, final: int, guard: str = "guarded") -> str:
+    rule = f"the guard protects: no member significantly worse under {guard} than independent"
+    auc, last, why_not = _pair_areas(df, guard, "independent")
     if why_not:
         return f"| {rule} | {why_not} | not measured |"
     parts, worse = [], []
     for agent, part in auc.groupby("agent"):
         t = part.pivot(index="seed", columns="strategy", values="auc")
-        n, diff, p = _paired(t["guarded"], t["independent"])
+        n, diff, p = _paired(t[guard], t["independent"])
         if n >= 2 and diff < 0 and p < ALPHA:
             worse.append(int(agent))
         parts.append(f"{agent}: {diff:+.2f} (p = {_p(p)})")
@@ -166,7 +168,7 @@ def _claim_guard(df: pd.DataFrame, members: pd.DataFrame | None, final: int) -> 
         odd = members.index[members["actuation"].fillna(1.0) != 1.0].tolist()
         name = f"; member {', '.join(map(str, odd))} is the dissimilar one" if odd else ""
     ours = (
-        f"guarded − independent area over learned episodes 1–{last} per member: {'; '.join(parts)}{name}; "
+        f"{guard} − independent area over learned episodes 1–{last} per member: {'; '.join(parts)}{name}; "
         f"significantly worse: {worse or 'none'}"
     )
     return f"| {rule} | {ours} | {_verdict(not worse, last < final)} |"
@@ -299,7 +301,7 @@ def fleet_report(root: str | Path, out: str | Path | None = None, bench_csv: str
         "| target | ours | verdict |",
         "|---|---|---|",
         _claim_sharing(df, final),
-        _claim_guard(df, members, final),
+        *(_claim_guard(df, members, final, guard) for guard in GUARDS),
         *_claims_scale(bench),
         "",
     ]

@@ -1,4 +1,6 @@
-"""The guard of ``experiment.data=guarded``: share only where the learner's own held-out data say so.
+"""The guards of ``experiment.data=guarded`` and ``guarded_returns``: share only where the evidence says so.
+
+**Held-out likelihood** (``guarded``).
 
 A learner ``i`` uses the other agents' samples at an episode only if a dependent GP over every
 agent, fitted without ``i``'s held-out samples, predicts those samples better than ``i``'s own GP
@@ -15,10 +17,27 @@ alone otherwise (ties go to alone). ``H_i`` is ``i``'s newest episode, or the se
 only episode at the first learned episode. The shared model leaves out every agent's held-out part
 at once (one fit per episode serves every learner), so its evidence is, if anything, pessimistic.
 
+**Expected returns** (``guarded_returns``). A better prediction need not make a better policy, so
+this guard compares policies instead. Each learner ``i`` whose shared model covers others searches
+two policies from its current one: ``pi_s`` through the dependent GP over every agent, and
+``pi_o`` through its own GP (the ``independent`` strategy's model and search, with the same
+restart seeds). It keeps ``pi_s`` only where its own GP expects more of it,
+
+.. math::
+
+    g_i = J_i^{\\text{own}}(\\pi_s) - J_i^{\\text{own}}(\\pi_o) > 0,
+
+with ``J^own`` the expected return of a policy's rollout through ``i``'s own GP (``-inf`` where
+that rollout is not a valid Gaussian); else it runs ``pi_o``, the policy it would have run alone
+from the same data. ``g_i`` is the row's ``guard_gain`` (in units of return). The cost is a second
+policy search per learner, side by side with the first.
+
 References:
     The paper's future work asks for evidence of which agents' samples help; a held-out predictive
     likelihood is the standard such evidence for GP models (Rasmussen and Williams, *Gaussian
-    Processes for Machine Learning*, 2006, §5.4.2, leave-out predictive probability).
+    Processes for Machine Learning*, 2006, §5.4.2, leave-out predictive probability). Keeping a
+    candidate policy only where it improves on the incumbent by the learner's own estimate is the
+    safe-improvement idea of conservative policy iteration (Kakade and Langford, ICML 2002).
 """
 
 from __future__ import annotations

@@ -7,8 +7,11 @@
 * ``top_k``: the same with the ``k`` most correlated agents, the selection fit seeing only every
   agent's newest episodes: each learner's model is over ``k + 1`` agents, so a fleet's models cost
   linearly in its size (a dependent GP over all ``N`` agents costs ``O((N m)^3)`` for ``m`` samples each);
-* ``guarded``: every agent's samples where that predicts the learner's held-out samples better
-  than its own do, else its own (:mod:`fleet_rl.fleet.guard`).
+* ``guarded``: every agent's samples where they predict the learner's held-out samples better
+  than its own do, else its own (:mod:`fleet_rl.fleet.guard`);
+* ``guarded_returns``: two policies, one searched through every agent's samples and one through
+  the learner's own; the first is kept only where the learner's own GP expects it to return more
+  (:mod:`fleet_rl.fleet.guard`).
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ class DataSharing(str, Enum):
     most_similar = "most_similar"
     top_k = "top_k"
     guarded = "guarded"
+    guarded_returns = "guarded_returns"
 
 
 def candidate_agents(mode: DataSharing, owner: int, available: list[int]) -> tuple[int, ...]:

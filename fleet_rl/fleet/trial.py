@@ -14,6 +14,8 @@ The experiments (``docs/design.md``, "Experiments") are configurations of this l
 
 from __future__ import annotations
 
+import copy
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -34,7 +36,8 @@ from fleet_rl.fleet.sharing import (
     top_partners,
 )
 from fleet_rl.models.dependent_gp import Coupling
-from fleet_rl.pilco.lockstep import lockstep_map
+from fleet_rl.models.moments import MomentMatchingError
+from fleet_rl.pilco.lockstep import Request, evaluate_returns, lockstep_map
 from fleet_rl.pilco.loop import Episode, run_episode, transitions
 from fleet_rl.pilco.search import optimise_with_restarts
 
@@ -124,7 +127,7 @@ class _Plan:
     chosen: int | None = None  # most_similar: the agent shared with
     chosen_corr: float | None = None
     terms: object = None  # the owner's predictive terms (computed before the searches run side by side)
-    guard_gain: float | None = None  # guarded: held-out log-density gain of sharing (nats per transition)
+    guard_gain: float | None = None  # guarded: the gain of sharing (nats per transition, or return)
 
 
 class Trial:
@@ -250,6 +253,59 @@ class Trial:
         gain = heldout_log_likelihood(shared, agents.index(owner), x, y) - heldout_log_likelihood(alone, 0, x, y)
         return gain, dt_shared + dt_alone
 
+    def _alone_plan(self, owner: int, cache: dict, matrices: list) -> _Plan:
+        """``owner``'s own model (``C = I``: the ``independent`` strategy's), for the return guard."""
+        model, corr, dt = self._fit((owner,), Coupling.independent, cache, matrices, "guard")
+        return _Plan((owner,), model, corr, float("nan"), dt, 0.0, terms=model.predictive_terms(0))
+
+    def _own_return(self, owner: int, policy, alone: _Plan) -> float:
+        """The expected return of ``policy`` under ``owner``'s own model (``-inf`` where its rollout
+        is not a valid Gaussian there)."""
+        s = self.setup
+        spec = s.fleet.specs[owner]
+        request = Request(
+            policy, alone.terms, spec, s.horizon, grad=False, compile=bool(s.optim.compile), device=s.device
+        )
+        try:
+            return float(evaluate_returns(request)[0])
+        except MomentMatchingError:
+            return -math.inf
+
+    def _guard_by_return(self, owner: int, policy, shared: _Plan, alone_policy, alone: _Plan) -> _Plan:
+        """Keep the policy searched through the shared model only if the learner's own model expects
+        more of it than of the policy searched through the own model (ties go to alone); the other
+        policy is dropped. The gain is the difference of the two expected returns."""
+        gain = self._own_return(owner, policy, alone) - alone.predicted
+        chosen = shared if guard_shares(gain) else alone
+        if chosen is alone:
+            policy.load_state_dict(alone_policy.state_dict())
+        chosen.guard_gain = gain
+        chosen.fit_seconds = shared.fit_seconds + alone.fit_seconds
+        chosen.policy_seconds = shared.policy_seconds + alone.policy_seconds
+        return chosen
+
+    def _searches(self, models: list[_Plan], cache: dict, matrices: list) -> list[_Plan]:
+        """Every policy's search, side by side; the return guard adds each sharing learner's search
+        through its own model, from a copy of the same policy, and then picks one of the two."""
+        s = self.setup
+        jobs = list(zip(self.owners, self.policies, models, strict=True))
+        guarded = s.data == DataSharing.guarded_returns
+        pairs = [i for i, m in enumerate(models) if guarded and len(m.agents) > 1]
+        alone = {i: self._alone_plan(self.owners[i], cache, matrices) for i in pairs}
+        copies = {i: copy.deepcopy(self.policies[i]) for i in pairs}
+        jobs += [(self.owners[i], copies[i], alone[i]) for i in pairs]
+        plans = lockstep_map(lambda job: self._search(*job), jobs)  # the searches side by side
+        if not pairs:
+            return plans
+
+        def choose(i: int) -> _Plan:
+            return self._guard_by_return(self.owners[i], self.policies[i], plans[i], copies[i], alone[i])
+
+        chosen = lockstep_map(choose, pairs)  # the own-model rollouts side by side
+        for i, plan in zip(pairs, chosen, strict=True):
+            plans[i] = plan
+        return plans[: len(self.owners)]
+
     def _search(self, owner: int, policy, plan: _Plan) -> _Plan:
         """Optimise ``owner``'s ``policy`` through ``plan``'s model; the plan with its predicted return."""
         s = self.setup
@@ -282,7 +338,7 @@ class Trial:
         row = {**self.setup.labels, "agent": agent, "episode": k, "return": ep.ret}
         row.update(predicted_return=None, n_train=0, shared_with=None, correlation=None)
         row.update(fit_seconds=0.0, policy_seconds=0.0)
-        if self.setup.data == DataSharing.guarded:
+        if self.setup.data in (DataSharing.guarded, DataSharing.guarded_returns):
             row["guard_gain"] = None if plan is None else plan.guard_gain
         if plan is None:
             return row
@@ -314,8 +370,7 @@ class Trial:
             cache: dict = {}
             self.model_record = {}  # this episode's models
             models = [self._model_for(o, cache, matrices) for o in self.owners]  # fits, in order
-            jobs = list(zip(self.owners, self.policies, models, strict=True))
-            plans = lockstep_map(lambda job: self._search(*job), jobs)  # the searches side by side
+            plans = self._searches(models, cache, matrices)
         rows = []
         for a in s.learners:
             i = self._policy_index(a)

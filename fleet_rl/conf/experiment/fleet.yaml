@@ -3,7 +3,7 @@
 # policy, optimised through its own process; episode 0 is random, then each member runs its policy
 # once per episode. Members' pole masses run evenly from 0.5 to 2.5 kg; the last member is
 # deliberately dissimilar (the default 1.0 kg pole, its torque reversed). How members share samples is the strategy
-# group: independent, pooled, dependent, top_k or guarded (strategy=NAME).
+# group: independent, pooled, dependent, top_k, guarded or guarded_returns (strategy=NAME).
 defaults:
   - /strategy: dependent
   - override /env: pendulum
