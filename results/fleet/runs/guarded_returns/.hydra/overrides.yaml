@@ -1,0 +1,6 @@
+- +experiment=fleet
+- strategy=guarded_returns
+- seed=0
+- trials=10
+- threads=1
+- progress=false
