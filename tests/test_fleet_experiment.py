@@ -239,7 +239,7 @@ def test_areas_of_unfinished_runs_cover_only_the_episodes_every_run_has():
 
 
 def test_each_claim_compares_its_two_strategies_over_the_episodes_both_have():
-    from fleet_rl.fleet.fleet_report import _claim_guard, _claim_sharing, _unfinished
+    from fleet_rl.fleet.fleet_report import _against_independent, _claim_guard, _claim_sharing, _unfinished
 
     def rows(strategy, episodes, value):
         return [
@@ -260,6 +260,9 @@ def test_each_claim_compares_its_two_strategies_over_the_episodes_both_have():
     assert "| no learned episode finished by both yet |" in _claim_sharing(early, 5)
     finished = pd.DataFrame(rows("independent", 5, 1.0) + rows("dependent", 5, 1.0))
     assert _claim_sharing(finished, 5).endswith("| **fails** |")  # equal areas: no "so far" once finished
+    table = "\n".join(_against_independent(df))
+    assert "| dependent | 1–2 | 3 | 5.00 ± 2.48 | 3.00 ± 2.48 | +2.00 (0) |" in table, table  # over 1-2, not 1-5
+    assert "| pooled | no learned episode finished by both yet |" in table and "| top_k | not run |" in table
     line = _unfinished(df, common_episode(df), 5)
     behind = "short of it: dependent at episode 2, guarded at episode 0, pooled at episode 0"
     assert f"{behind}; not started: guarded_returns, top_k." in line

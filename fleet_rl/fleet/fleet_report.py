@@ -11,9 +11,10 @@ seeds each) and writes
 * ``fleet_returns.png`` (fleet-mean return per episode, 95% CIs) and ``fleet_correlation.png``
   (the ``dependent`` strategy's learned ``[N, N]`` C at the last episode, mean over trials);
 * ``fleet_claims.md``: the fleet experiment's targets, each measured and given a verdict by a stated
-  rule. Areas are taken over the learned episodes that every run has finished
-  (:func:`common_episode`), and each claim's over those its two strategies have both finished, so
-  that a report of runs still in progress compares like with like and says which runs are behind:
+  rule, and a table of every strategy's fleet-mean area against ``independent``'s. Areas are
+  taken over the learned episodes that every run has finished (:func:`common_episode`), and each
+  claim's (and each row's of the table) over those its two strategies have both finished, so that
+  a report of runs still in progress compares like with like and says which runs are behind:
 
   1. *sharing helps*: ``dependent``'s fleet-mean area under the return curve is higher than
      ``independent``'s with a two-sided paired t-test over trials, p < 0.05;
@@ -174,6 +175,28 @@ def _claim_guard(df: pd.DataFrame, members: pd.DataFrame | None, final: int, gua
     return f"| {rule} | {ours} | {_verdict(not worse, last < final)} |"
 
 
+def _against_independent(df: pd.DataFrame) -> list[str]:
+    """A table: each strategy's fleet-mean area against ``independent``'s, paired over trials, over
+    the learned episodes the two have both finished (a run still behind does not hold the others back)."""
+    lines = [
+        "| strategy | learned episodes | trials | fleet-mean area | independent | difference (paired p) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for strategy in (s for s in STRATEGIES if s != "independent"):
+        auc, last, why_not = _pair_areas(df, strategy, "independent")
+        if why_not:
+            lines.append(f"| {strategy} | {why_not} | | | | |")
+            continue
+        fleet_auc = auc.groupby(["strategy", "seed"])["auc"].mean().unstack("strategy")
+        n, diff, p = _paired(fleet_auc[strategy], fleet_auc["independent"])
+        ours, ind = fleet_auc[strategy].dropna(), fleet_auc["independent"].dropna()
+        lines.append(
+            f"| {strategy} | 1–{last} | {n} | {_fmt(ours.mean(), ci95(ours))} | {_fmt(ind.mean(), ci95(ind))} "
+            f"| {diff:+.2f} ({_p(p)}) |"
+        )
+    return lines
+
+
 def _claims_scale(bench: pd.DataFrame | None) -> list[str]:
     time_rule = f"scale in time: per member-episode at N = 8 ≤ {TIME_FACTOR:g}× the single-agent run's"
     memory_rule = "scale in memory: peak memory grows at most linearly in N (log-log slope ≤ 1.1)"
@@ -303,6 +326,10 @@ def fleet_report(root: str | Path, out: str | Path | None = None, bench_csv: str
         _claim_sharing(df, final),
         *(_claim_guard(df, members, final, guard) for guard in GUARDS),
         *_claims_scale(bench),
+        "",
+        "Each strategy against `independent` (fleet-mean area, mean ± 95% CI over trials; two-sided paired t-test):",
+        "",
+        *_against_independent(df),
         "",
     ]
     claims = out / FLEET_CLAIMS_MD
