@@ -136,14 +136,22 @@ def _pair_areas(df: pd.DataFrame, a: str, b: str) -> tuple[pd.DataFrame, int, st
     return area_under_curve(pair, last), last, None
 
 
+def _fleet_pair(df: pd.DataFrame, a: str, b: str):
+    """The fleet-mean areas of strategies ``a`` and ``b`` over the learned episodes both have finished:
+    ``(last, pairs, mean a - b, paired p, a's areas, b's areas, None)``, or ``(..., why_not)``."""
+    auc, last, why_not = _pair_areas(df, a, b)
+    if why_not:
+        return 0, 0, math.nan, math.nan, None, None, why_not
+    fleet_auc = auc.groupby(["strategy", "seed"])["auc"].mean().unstack("strategy")
+    n, diff, p = _paired(fleet_auc[a], fleet_auc[b])
+    return last, n, diff, p, fleet_auc[a].dropna(), fleet_auc[b].dropna(), None
+
+
 def _claim_sharing(df: pd.DataFrame, final: int) -> str:
     rule = "sharing helps: dependent > independent (fleet-mean area, paired p < 0.05)"
-    auc, last, why_not = _pair_areas(df, "dependent", "independent")
+    last, n, diff, p, dep, ind, why_not = _fleet_pair(df, "dependent", "independent")
     if why_not:
         return f"| {rule} | {why_not} | not measured |"
-    fleet_auc = auc.groupby(["strategy", "seed"])["auc"].mean().unstack("strategy")
-    n, diff, p = _paired(fleet_auc["dependent"], fleet_auc["independent"])
-    dep, ind = fleet_auc["dependent"].dropna(), fleet_auc["independent"].dropna()
     ours = (
         f"fleet-mean area over learned episodes 1–{last} ({n} trials): dependent {_fmt(dep.mean(), ci95(dep))}, "
         f"independent {_fmt(ind.mean(), ci95(ind))}; difference {diff:.2f} (paired p = {_p(p)})"
@@ -183,13 +191,10 @@ def _against_independent(df: pd.DataFrame) -> list[str]:
         "|---|---|---|---|---|---|",
     ]
     for strategy in (s for s in STRATEGIES if s != "independent"):
-        auc, last, why_not = _pair_areas(df, strategy, "independent")
+        last, n, diff, p, ours, ind, why_not = _fleet_pair(df, strategy, "independent")
         if why_not:
             lines.append(f"| {strategy} | {why_not} | | | | |")
             continue
-        fleet_auc = auc.groupby(["strategy", "seed"])["auc"].mean().unstack("strategy")
-        n, diff, p = _paired(fleet_auc[strategy], fleet_auc["independent"])
-        ours, ind = fleet_auc[strategy].dropna(), fleet_auc["independent"].dropna()
         lines.append(
             f"| {strategy} | 1–{last} | {n} | {_fmt(ours.mean(), ci95(ours))} | {_fmt(ind.mean(), ci95(ind))} "
             f"| {diff:+.2f} ({_p(p)}) |"

@@ -295,14 +295,11 @@ class Trial:
         copies = {i: copy.deepcopy(self.policies[i]) for i in pairs}
         jobs += [(self.owners[i], copies[i], alone[i]) for i in pairs]
         plans = lockstep_map(lambda job: self._search(*job), jobs)  # the searches side by side
-        if not pairs:
-            return plans
 
         def choose(i: int) -> _Plan:
             return self._guard_by_return(self.owners[i], self.policies[i], plans[i], copies[i], alone[i])
 
-        chosen = lockstep_map(choose, pairs)  # the own-model rollouts side by side
-        for i, plan in zip(pairs, chosen, strict=True):
+        for i, plan in zip(pairs, lockstep_map(choose, pairs), strict=True):  # own-model rollouts side by side
             plans[i] = plan
         return plans[: len(self.owners)]
 
