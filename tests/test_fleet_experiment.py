@@ -1,8 +1,8 @@
 """The fleet experiment (``+experiment=fleet``): N members learning at once under each strategy.
 
-The five strategies run through the real command line (``scripts/fleet.py``: N = 3, 2 trials, a
+The six strategies run through the real command line (``scripts/fleet.py``: N = 3, 2 trials, a
 tiny budget, two runs at a time) in a module fixture; the tests check the structure of the models
-they fitted, the guard's choices, the report, and the errors.
+they fitted, the guards' choices, the report, and the errors.
 """
 
 from __future__ import annotations
