@@ -280,10 +280,17 @@ def _plot_correlation(matrices: list[dict], path: Path) -> Path | None:
         return None
     last = max(m["episode"] for m in plans)
     c = np.mean([np.asarray(m["correlation"]) for m in plans if m["episode"] == last], axis=0)
-    fig = Figure(figsize=(4.8, 4.0))
+    fig = Figure(figsize=(5.6, 4.6))
     ax = fig.add_subplot()
-    im = ax.imshow(c, vmin=-1.0, vmax=1.0, cmap="RdBu_r")
+    # The learned correlations of similar members lie close to 1, so the colour scale spans the
+    # matrix's own range and every cell carries its value.
+    low = min(float(c.min()), 0.99)
+    im = ax.imshow(c, vmin=low, vmax=1.0, cmap="viridis")
     fig.colorbar(im, ax=ax, label="learned correlation")
+    small = 7 if len(c) <= 8 else 4
+    for (i, j), value in np.ndenumerate(c):
+        shade = "black" if value > (low + 1.0) / 2 else "white"
+        ax.text(j, i, f"{value:.3f}", ha="center", va="center", fontsize=small, color=shade)
     ax.set_xlabel("member")
     ax.set_ylabel("member")
     ax.set_title(f"dependent: C at episode {last} (mean over trials)")
