@@ -283,14 +283,14 @@ def _plot_correlation(matrices: list[dict], path: Path) -> Path | None:
     fig = Figure(figsize=(5.6, 4.6))
     ax = fig.add_subplot()
     # The learned correlations of similar members lie close to 1, so the colour scale spans the
-    # matrix's own range and every cell carries its value.
+    # matrix's own range, and each cell of a fleet small enough to read carries its value.
     low = min(float(c.min()), 0.99)
     im = ax.imshow(c, vmin=low, vmax=1.0, cmap="viridis")
     fig.colorbar(im, ax=ax, label="learned correlation")
-    small = 7 if len(c) <= 8 else 4
-    for (i, j), value in np.ndenumerate(c):
-        shade = "black" if value > (low + 1.0) / 2 else "white"
-        ax.text(j, i, f"{value:.3f}", ha="center", va="center", fontsize=small, color=shade)
+    if len(c) <= 12:
+        for (i, j), value in np.ndenumerate(c):
+            shade = "black" if value > (low + 1.0) / 2 else "white"
+            ax.text(j, i, f"{value:.3f}", ha="center", va="center", fontsize=7, color=shade)
     ax.set_xlabel("member")
     ax.set_ylabel("member")
     ax.set_title(f"dependent: C at episode {last} (mean over trials)")
