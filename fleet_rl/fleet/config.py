@@ -87,7 +87,10 @@ class ModelConfig:
     shared_correlation: bool = _GP["shared_correlation"].default
     noise_floor: float = _GP["noise_floor"].default
     max_jitter_tries: int = _GP["max_jitter_tries"].default
-    fit_iterations: int = _GP["fit_iterations"].default
+    fit_iterations: int = _GP["fit_iterations"].default  # L-BFGS iterations of a fit from the data
+    # a refit from the model's previous episode's hyperparameters (PILCO's warm start; null: every fit from the data)
+    refit_iterations: int | None = _GP["refit_iterations"].default
+    refit_tolerance: float = _GP["refit_tolerance"].default  # a refit stops once an iteration changes the loss by less
     snr_max: float = _GP["snr_max"].default
     lengthscale_max: float = _GP["lengthscale_max"].default
     sparse_threshold: int | None = _GP["sparse_threshold"].default  # FITC above this many samples (null: never)

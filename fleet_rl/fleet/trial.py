@@ -3,7 +3,9 @@
 Episode 0 is random for every learner. Then, at each episode ``k >= 1``:
 
 1. for every policy: choose the samples its model sees (:mod:`fleet_rl.fleet.sharing`) and fit the
-   :class:`~fleet_rl.models.DependentGP` (one fit per distinct choice); then optimise every policy
+   :class:`~fleet_rl.models.DependentGP` (one fit per distinct choice; each model continues from
+   the hyperparameters it had at its previous episode, as pilco-matlab's ``trainDynModel`` keeps
+   its ``dynmodel``, and every policy search starts from the previous policy); then optimise every policy
    through the process of the agent it belongs to (``model.predictive_terms(agent)``), the
    policies side by side in lockstep (:func:`~fleet_rl.pilco.lockstep.lockstep_map`);
 2. every learner runs its policy once in its own environment and adds the samples to its data.
@@ -39,7 +41,7 @@ from fleet_rl.models.dependent_gp import Coupling
 from fleet_rl.models.moments import MomentMatchingError
 from fleet_rl.pilco.lockstep import Request, evaluate_returns, lockstep_map
 from fleet_rl.pilco.loop import Episode, run_episode, transitions
-from fleet_rl.pilco.search import optimise_with_restarts
+from fleet_rl.pilco.search import SearchReport, optimise_with_restarts
 
 __all__ = ["Seeding", "TrialSetup", "Trial"]
 
@@ -128,6 +130,7 @@ class _Plan:
     chosen_corr: float | None = None
     terms: object = None  # the owner's predictive terms (computed before the searches run side by side)
     guard_gain: float | None = None  # guarded: the gain of sharing (nats per transition, or return)
+    search: SearchReport = field(default_factory=SearchReport)  # what the policy search did
 
 
 class Trial:
@@ -143,6 +146,9 @@ class Trial:
         self.make_policy = instantiate(setup.policy, _partial_=True)
         self.policies = [self.make_policy(spec=setup.fleet.specs[a], generator=self.gen) for a in self.owners]
         self.model_record: dict = {}
+        # every model's hyperparameters after its latest fit, by model name: its next fit starts there
+        self.fit_states: dict[str, dict[str, torch.Tensor]] = {}
+        self.fit_reports: list[dict] = []  # this episode's fits: name, role and FitReport
 
     # ------------------------------------------------------------------ state
     def snapshot(self) -> dict:
@@ -152,6 +158,7 @@ class Trial:
             "policies": [{k: v.detach().clone() for k, v in p.state_dict().items()} for p in self.policies],
             "rng": rng_state(self.rng, self.gen),
             "models": self.model_record,
+            "fit_states": {k: dict(v) for k, v in self.fit_states.items()},
         }
 
     def restore(self, state: dict) -> None:
@@ -161,6 +168,7 @@ class Trial:
             p.load_state_dict(sd)
         set_rng_state(state["rng"], self.rng, self.gen)
         self.model_record = state.get("models", {})
+        self.fit_states = {k: dict(v) for k, v in state.get("fit_states", {}).items()}
 
     # ------------------------------------------------------------------ pieces
     def _samples(self, agent: int) -> list[Episode]:
@@ -190,14 +198,17 @@ class Trial:
                 xs.append(x)
                 ys.append(y)
                 ts.append(torch.full((len(x),), idx, dtype=torch.long))
+            suffix = "" if part == "all" else f":{part}"
+            name = "|".join(map(str, agents)) + f":{coupling.value}{suffix}"
             t0 = time.perf_counter()
             model = instantiate(self.setup.model, _partial_=True)(num_agents=len(agents), coupling=coupling.value)
-            model.fit(torch.cat(xs), torch.cat(ys), torch.cat(ts))
+            model.fit(torch.cat(xs), torch.cat(ys), torch.cat(ts), warm_start=self.fit_states.get(name))
             seconds = time.perf_counter() - t0
+            self.fit_states[name] = model.hyperparameter_state()
+            self.fit_reports.append({"model": name, "role": role, "report": model.last_fit})
             corr = correlation_matrix(model)
             cache[key] = (model, corr, seconds)
-            suffix = "" if part == "all" else f":{part}"
-            self.model_record["|".join(map(str, agents)) + f":{coupling.value}{suffix}"] = {
+            self.model_record[name] = {
                 "lengthscales": model.lengthscales.detach().clone(),
                 "signal_variances": model.signal_variances.detach().clone(),
                 "noise_variances": model.noise_variances.detach().clone(),
@@ -309,6 +320,7 @@ class Trial:
         t0 = time.perf_counter()
         spec = s.fleet.specs[owner]
         restarts = s.seeding.restart_generator(self.next_episode, owner)
+        plan.search = SearchReport()
         plan.predicted = optimise_with_restarts(
             policy,
             plan.terms,
@@ -317,6 +329,7 @@ class Trial:
             lambda: self.make_policy(spec=spec, generator=restarts),
             s.optim.restarts,
             s.optim.plateau,
+            report=plan.search,
             iterations=s.optim.iterations,
             method=str(getattr(s.optim.method, "value", s.optim.method)),
             lr=s.optim.lr,
@@ -366,6 +379,7 @@ class Trial:
         if k > 0:
             cache: dict = {}
             self.model_record = {}  # this episode's models
+            self.fit_reports = []
             models = [self._model_for(o, cache, matrices) for o in self.owners]  # fits, in order
             plans = self._searches(models, cache, matrices)
         rows = []

@@ -20,7 +20,9 @@ References:
 
 from __future__ import annotations
 
+import logging
 import math
+from collections.abc import Mapping
 from enum import Enum
 
 import gpytorch
@@ -30,13 +32,15 @@ from gpytorch.kernels import RBFKernel, ScaleKernel
 
 from fleet_rl._checks import as_float64, brief, check_gaussian_batch, flag, integer, one_of, positive
 from fleet_rl.kernels import SphericalCoregionalizationKernel, check_correlation
-from fleet_rl.models.exact_mll import exact_mll, robust_cholesky
-from fleet_rl.models.fit import fit_marginal_likelihood
+from fleet_rl.models.exact_mll import CholeskyError, exact_mll, robust_cholesky
+from fleet_rl.models.fit import FitReport, fit_marginal_likelihood, penalised_loss
 from fleet_rl.models.moments import PredictiveTerms, check_info, moment_match_ex, prepare
 from fleet_rl.models.posterior import Posterior, agent_terms, exact_posterior, fitc_posterior, inducing_subset
 from fleet_rl.models.posterior import predict as exact_predict
 
-__all__ = ["DependentGP", "Coupling", "Posterior"]
+__all__ = ["DependentGP", "Coupling", "Posterior", "FitReport"]
+
+log = logging.getLogger(__name__)
 
 
 class Coupling(str, Enum):
@@ -102,7 +106,12 @@ class DependentGP(torch.nn.Module):
         noise_floor: lower bound of the noise variances.
         max_jitter_tries: how many times the Cholesky jitter escalates (x10 from 1e-10 of the
             mean diagonal) before a factorisation (:meth:`fit`, the posterior, FITC's) raises.
-        fit_iterations: L-BFGS iterations of the marginal-likelihood fit.
+        fit_iterations: L-BFGS iterations of a fit from data-based initial values.
+        refit_iterations, refit_tolerance: L-BFGS iteration cap and stopping rule
+            (``tolerance_change`` on the per-sample loss) of a fit that continues from a previous
+            fit's hyperparameters (:meth:`fit`'s ``warm_start``), as pilco-matlab's ``train.m``
+            continues from ``gpmodel.hyp``. ``refit_iterations=None`` ignores warm starts: every
+            fit starts from the data.
         snr_max, lengthscale_max: PILCO-style penalty (hypCurb): the signal-to-noise ratio
             ``alpha/sigma`` above ``snr_max`` and lengthscales above ``lengthscale_max`` times
             the input spread are penalised steeply.
@@ -143,6 +152,8 @@ class DependentGP(torch.nn.Module):
         noise_floor: float = 1e-6,
         max_jitter_tries: int = 6,
         fit_iterations: int = 100,
+        refit_iterations: int | None = 25,
+        refit_tolerance: float = 1e-6,
         snr_max: float = 500.0,
         lengthscale_max: float = 100.0,
         initial_correlation: torch.Tensor | None = None,
@@ -170,6 +181,9 @@ class DependentGP(torch.nn.Module):
         self.noise_floor = positive(noise_floor, "noise_floor")
         self.max_jitter_tries = _count(max_jitter_tries, "max_jitter_tries")
         self.fit_iterations = _count(fit_iterations, "fit_iterations")
+        self.refit_iterations = None if refit_iterations is None else _count(refit_iterations, "refit_iterations")
+        self.refit_tolerance = positive(refit_tolerance, "refit_tolerance")
+        self.last_fit: FitReport | None = None  # what the last fit() did
         self.snr_max = _above_one(snr_max, "snr_max")  # the penalty divides by log(snr_max)
         self.lengthscale_max = _above_one(lengthscale_max, "lengthscale_max")
         self._initial_correlation = initial_correlation
@@ -455,30 +469,80 @@ class DependentGP(torch.nn.Module):
         pen_snr = ((log_snr / math.log(self.snr_max)) ** p).sum()
         return pen_ls + pen_snr
 
-    def fit(self, inputs, targets, agents) -> DependentGP:
+    def fit(self, inputs, targets, agents, warm_start: Mapping[str, torch.Tensor] | None = None) -> DependentGP:
         """Maximise the exact marginal likelihood (float64, L-BFGS) on the given data.
 
         Args:
             inputs: ``[n, D]`` state-action inputs.
             targets: ``[n, E]`` state differences.
             agents: ``[n]`` long agent index of each sample.
+            warm_start: a previous fit's :meth:`hyperparameter_state` (of a model with the same
+                agents, inputs and outputs). The fit then starts there, with ``refit_iterations``
+                and ``refit_tolerance``; where that start is unusable (another shape, a non-finite
+                value, or a likelihood that is not finite there) it falls back to the data-based
+                start and ``fit_iterations``, with a warning. Ignored when ``refit_iterations`` is
+                ``None``.
 
         Returns:
-            ``self``.
+            ``self``; :attr:`last_fit` is the :class:`~fleet_rl.models.fit.FitReport` of the fit.
         """
         x, y, t = self._check_data(inputs, targets, agents)
         rows = self._fit_rows(t)
         if rows is None:
             self.set_data(x, y, t)
-            fit_marginal_likelihood(self, self.fit_iterations)
+            self.last_fit = self._fit_from(warm_start)
         else:  # fit on the subset, then condition on everything with the hyperparameters found
             self.set_data(x[rows], y[rows], t[rows])
-            fit_marginal_likelihood(self, self.fit_iterations)
+            self.last_fit = self._fit_from(warm_start)
             fitted = self._require_data().state_dict()
             self.set_data(x, y, t)
             self._require_data().load_state_dict(fitted)
         self._invalidate()
         return self
+
+    def hyperparameter_state(self) -> dict[str, torch.Tensor]:
+        """The fitted hyperparameters (the GPyTorch modules' raw parameters, copied): what
+        :meth:`fit`'s ``warm_start`` continues from, and what a checkpoint keeps of a model."""
+        return {k: v.detach().clone() for k, v in self._require_data().named_parameters()}
+
+    def _fit_from(self, warm_start: Mapping[str, torch.Tensor] | None) -> FitReport:
+        """Fit the current data from ``warm_start`` if it is usable there, else from the data."""
+        if warm_start is None or self.refit_iterations is None:
+            return fit_marginal_likelihood(self, self.fit_iterations)
+        reason = self._load_warm_start(warm_start)
+        if reason is None:
+            return fit_marginal_likelihood(self, self.refit_iterations, self.refit_tolerance, start="warm")
+        log.warning("warm start of the GP fit not usable (%s): starting from the data", reason)
+        self.set_data(self.train_inputs, self.train_targets, self.train_agents)  # the data-based start
+        return fit_marginal_likelihood(self, self.fit_iterations, start="fallback")
+
+    def _load_warm_start(self, warm_start: Mapping[str, torch.Tensor]) -> str | None:
+        """Load ``warm_start`` into the modules; ``None``, or why it is not usable (then the modules
+        are rebuilt by the caller)."""
+        gp = self._require_data()
+        own = dict(gp.named_parameters())
+        if not isinstance(warm_start, Mapping) or set(warm_start) != set(own):
+            return "its parameters are not this model's"
+        for k, v in warm_start.items():
+            if not isinstance(v, torch.Tensor) or v.shape != own[k].shape:
+                return f"{k} has another shape"
+            frozen = k.endswith("raw_angles") and self.coupling != "dependent"
+            if not frozen and not bool(torch.isfinite(v).all()):
+                return f"{k} is not finite"
+        if self.coupling != "dependent":  # C stays the coupling's own
+            warm_start = {k: (own[k] if k.endswith("raw_angles") else v) for k, v in warm_start.items()}
+        with torch.no_grad():
+            for k, v in warm_start.items():
+                own[k].copy_(v)
+        self._invalidate()
+        try:
+            with torch.no_grad():
+                loss = penalised_loss(self)
+        except (FloatingPointError, CholeskyError) as err:
+            return f"its likelihood cannot be evaluated: {str(err).splitlines()[0]}"
+        if not bool(torch.isfinite(loss)):
+            return "its likelihood is not finite"
+        return None
 
     def _fit_rows(self, agents: torch.Tensor) -> torch.Tensor | None:
         """The ``[fit_subset]`` sample indices (ascending) that the fit uses, or ``None`` for all.

@@ -21,6 +21,8 @@ References:
 from __future__ import annotations
 
 import math
+import time
+from dataclasses import dataclass
 
 import torch
 
@@ -28,12 +30,49 @@ from fleet_rl._checks import finite_grads, reject_trial_point
 from fleet_rl.errors import NumericalError
 from fleet_rl.models.exact_mll import CholeskyError
 
-__all__ = ["fit_marginal_likelihood"]
+__all__ = ["FitReport", "fit_marginal_likelihood", "penalised_loss"]
 
 
-def fit_marginal_likelihood(model, iterations: int):
+@dataclass
+class FitReport:
+    """What one marginal-likelihood fit did (``DependentGP.last_fit``; the profile's fit table).
+
+    Attributes:
+        n: training samples the likelihood was evaluated on (``fit_subset``'s, if set).
+        start: ``"data"`` (initial values from the data), ``"warm"`` (a previous fit's
+            hyperparameters) or ``"fallback"`` (a warm start that was not finite; then from the data).
+        iterations: L-BFGS iterations taken; evaluations: likelihood-and-gradient evaluations.
+        loss: the best penalised negative log marginal likelihood per sample.
+        seconds: wall time of the fit.
+    """
+
+    n: int
+    start: str
+    iterations: int = 0
+    evaluations: int = 0
+    loss: float = math.nan
+    seconds: float = 0.0
+
+
+def penalised_loss(model) -> torch.Tensor:
+    """The fit's objective: ``(-log p(y) + penalty) / n`` (a scalar, differentiable)."""
+    n = model.train_inputs.shape[0]
+    return (-model.marginal_log_likelihood() + model.penalty()) / n
+
+
+def fit_marginal_likelihood(model, iterations: int, tolerance_change: float = 1e-9, start: str = "data") -> FitReport:
     """Maximise ``model``'s penalised exact marginal likelihood with at most ``iterations`` L-BFGS
-    iterations, in place, leaving it at the best point seen; returns ``model``.
+    iterations, in place, leaving it at the best point seen.
+
+    Args:
+        model: a :class:`~fleet_rl.models.DependentGP` with data, at its starting hyperparameters.
+        iterations: the L-BFGS iteration cap.
+        tolerance_change: stop once an iteration changes the per-sample loss (or the parameters) by
+            less than this (torch's L-BFGS ``tolerance_change``).
+        start: where the starting point came from (recorded in the report).
+
+    Returns:
+        the :class:`FitReport`.
 
     Raises:
         NumericalError (a FloatingPointError), CholeskyError: the likelihood or its gradient is not finite at the
@@ -41,14 +80,18 @@ def fit_marginal_likelihood(model, iterations: int):
     """
     gp = model._require_data()
     params = [p for p in gp.parameters() if p.requires_grad]
-    n = model.train_inputs.shape[0]
-    opt = torch.optim.LBFGS(params, lr=1.0, max_iter=iterations, line_search_fn="strong_wolfe")
+    t0 = time.perf_counter()
+    report = FitReport(n=int(model.train_inputs.shape[0]), start=start)
+    opt = torch.optim.LBFGS(
+        params, lr=1.0, max_iter=iterations, line_search_fn="strong_wolfe", tolerance_change=tolerance_change
+    )
     best = {"loss": math.inf, "state": None}
 
     def closure():
         opt.zero_grad()
+        report.evaluations += 1
         try:
-            loss = (-model.marginal_log_likelihood() + model.penalty()) / n
+            loss = penalised_loss(model)
             if not torch.isfinite(loss):
                 raise NumericalError("marginal likelihood became non-finite during the fit")
             loss.backward()
@@ -68,4 +111,7 @@ def fit_marginal_likelihood(model, iterations: int):
     opt.step(closure)
     if best["state"] is not None:
         gp.load_state_dict(best["state"])
-    return model
+    report.iterations = int(opt.state[params[0]].get("n_iter", 0))
+    report.loss = best["loss"]
+    report.seconds = time.perf_counter() - t0
+    return report

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import logging
 import sys
+import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from enum import Enum
 
 import torch
@@ -21,7 +23,7 @@ from fleet_rl.pilco.lockstep import Request, evaluate_returns, lockstep_map
 from fleet_rl.pilco.minimize import EvaluationFailed, bfgs_minimize
 from fleet_rl.pilco.rollout import TaskSpec, rollout
 
-__all__ = ["Method", "expected_return", "optimise_policy", "optimise_with_restarts"]
+__all__ = ["Method", "SearchReport", "expected_return", "optimise_policy", "optimise_with_restarts"]
 
 log = logging.getLogger(__name__)
 
@@ -32,6 +34,30 @@ class Method(str, Enum):
     lbfgs = "lbfgs"
     minimize = "minimize"  # pilco-matlab's minimize.m: BFGS, iterations = line searches
     adam = "adam"
+
+
+@dataclass
+class SearchReport:
+    """What a policy search did (filled in by :func:`optimise_policy` and
+    :func:`optimise_with_restarts` when given one; the profile's search table).
+
+    Attributes:
+        policies: searches run (the starting policy and every fresh one of a restart).
+        restarts: times the fresh policies were called in (a search that ended on the plateau, or
+            whose start could not be rolled out).
+        rounds: optimiser histories started (L-BFGS rounds; one per search for ``minimize``/Adam).
+        iterations: optimiser iterations (L-BFGS: one line search each; Adam: steps; not counted for
+            ``minimize``).
+        evaluations: rollouts with their gradient, rejected trial points included.
+        seconds: wall time.
+    """
+
+    policies: int = 0
+    restarts: int = 0
+    rounds: int = 0
+    iterations: int = 0
+    evaluations: int = 0
+    seconds: float = 0.0
 
 
 def expected_return(policy, gp: PredictiveTerms, spec: TaskSpec, horizon: int, compile: bool = False) -> torch.Tensor:
@@ -56,6 +82,7 @@ def optimise_policy(
     unit_steps: bool = False,
     compile: bool = False,
     device: torch.device | str | None = None,
+    report: SearchReport | None = None,
 ) -> float:
     """Maximise the expected return of ``policy`` in place through the GP ``gp``.
 
@@ -101,6 +128,8 @@ def optimise_policy(
     with at most ``iterations`` line searches of at most 30 rollouts each, its first trial step at
     most unit length in parameter space; ``lr``, ``lbfgs_lr`` and ``unit_steps`` do not apply.
 
+    ``report``: a :class:`SearchReport` that the search adds its counts to.
+
     Returns:
         the best expected return found; the policy is left at the best parameters.
     """
@@ -117,8 +146,11 @@ def optimise_policy(
     bar = tqdm(total=None, desc="policy search", leave=False, disable=not show)
 
     opt = None  # the torch optimiser (none for "minimize")
+    report = SearchReport() if report is None else report
+    report.policies += 1
 
     def closure():
+        report.evaluations += 1
         try:
             # inside fleet_rl.pilco.lockstep.lockstep_map, batched with the other problems' rollouts
             value, grads = evaluate_returns(Request(policy, gp, spec, horizon, compile=compile, device=device))
@@ -161,6 +193,7 @@ def optimise_policy(
                     tolerance_grad=1e-300,  # the saturating reward has tiny gradients far from the target
                     tolerance_change=1e-300,
                 )
+                report.rounds += 1
                 opt.step(closure)
                 done = opt.state[params[0]].get("n_iter", 1)
                 if unit_steps and remaining > 1:
@@ -173,12 +206,16 @@ def optimise_policy(
                         opt.step(closure)
                     done = opt.state[params[0]].get("n_iter", 1)
                 remaining -= max(1, done)
+                report.iterations += done
                 policy.load_state_dict(best["state"])
                 if best["value"] <= before:
                     break
         elif method == "minimize":
+            report.rounds += 1
             _run_minimize(params, closure, iterations)
         elif method == "adam":
+            report.rounds += 1
+            report.iterations += iterations
             opt = torch.optim.Adam(params, lr=lr)
             for _ in range(iterations):
                 opt.step(closure)
@@ -210,6 +247,7 @@ def optimise_with_restarts(
     new_policy: Callable[[], torch.nn.Module],
     restarts: int = 0,
     plateau: float = 0.01,
+    report: SearchReport | None = None,
     **search,
 ) -> float:
     """:func:`optimise_policy`, then fresh policies while the best expected return is on a plateau.
@@ -230,6 +268,7 @@ def optimise_with_restarts(
         new_policy: builds a freshly initialised policy (it draws from the caller's seeded generator).
         restarts: the fresh policies tried from a plateau (0: plain :func:`optimise_policy`).
         plateau: the expected return below which the search counts as stuck.
+        report: a :class:`SearchReport` that every search adds its counts to.
         **search: passed to :func:`optimise_policy` (``iterations``, ``method``, ``lr``, ``progress``,
             ``compile``, ...).
 
@@ -238,30 +277,43 @@ def optimise_with_restarts(
     """
     if restarts < 0:
         raise ValueError(f"restarts must be >= 0, got {restarts}")
+    t0 = time.perf_counter()
+    report = SearchReport() if report is None else report
 
-    def search_from(candidate, what: str) -> tuple[float, MomentMatchingError | None]:
-        """The candidate's best value, or ``-inf`` and the error where its start cannot be rolled out."""
+    def search_from(candidate, what: str, counts: SearchReport) -> tuple[float, MomentMatchingError | None]:
+        """The candidate's best value, or ``-inf`` and the error where its start cannot be rolled out
+        (its counts go to ``counts``: one report per thread of the lockstep)."""
         try:
-            return optimise_policy(candidate, gp, spec, horizon, **search), None
+            return optimise_policy(candidate, gp, spec, horizon, report=counts, **search), None
         except MomentMatchingError as err:
             if restarts == 0:
                 raise
             log.warning("%s cannot be rolled out (%s)", what, err)
             return -float("inf"), err
 
-    best, failure = search_from(policy, "the search's starting policy")
+    best, failure = search_from(policy, "the search's starting policy", report)
     tried = 1
     if restarts and best < plateau:
         # every fresh policy is drawn first (in order), then all are searched side by side, their
         # rollouts batched (lockstep_map); the best is kept (the first of equals)
+        report.restarts += 1
         candidates = [new_policy() for _ in range(restarts)]
-        outcomes = lockstep_map(lambda c: search_from(c, "a fresh policy"), candidates)
+        counts = [SearchReport() for _ in candidates]
+        outcomes = lockstep_map(
+            lambda i: search_from(candidates[i], "a fresh policy", counts[i]), range(len(candidates))
+        )
+        for c in counts:
+            report.policies += c.policies
+            report.rounds += c.rounds
+            report.iterations += c.iterations
+            report.evaluations += c.evaluations
         tried += len(candidates)
         for candidate, (value, err) in zip(candidates, outcomes, strict=True):
             failure = err or failure
             if value > best:
                 policy.load_state_dict(candidate.state_dict())
                 best = value
+    report.seconds += time.perf_counter() - t0
     if best == -float("inf"):
         raise type(failure)(f"none of the {tried} policies tried could be rolled out; the last: {failure}") from failure
     return best
