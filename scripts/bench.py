@@ -7,6 +7,8 @@ python scripts/bench.py batch      # pendulum rollouts: one start distribution a
 python scripts/bench.py device     # lockstep policy-search rollouts on the CPU against device=cuda
 python scripts/bench.py trial      # target-only PILCO, 10 seeds: one lockstep process against 10 runs
 python scripts/bench.py fleet      # +experiment=fleet, N = 1 ... 32 members: wall time per episode, peak memory
+python scripts/bench.py profile +experiment=most_similar --episode 6   # one episode of a committed run, profiled
+python scripts/bench.py heldout +experiment=all_agents --episodes 3 6  # warm refits against cold fits, held out
 
 Each n of ``moments`` runs in a fresh process, so the peak memory it prints belongs to that n alone
 (the resident set of the process, libraries included; the imports alone are printed first), and
@@ -545,6 +547,229 @@ def bench_fleet(args) -> None:
                     pd.DataFrame(rows).to_csv(args.csv, index=False)
 
 
+_REPRODUCTION = Path(__file__).resolve().parents[1] / "results" / "reproduction"  # the committed runs
+
+
+def _experiment_name(overrides: list[str]) -> str:
+    names = [o.split("=", 1)[1] for o in overrides if o.startswith("+experiment=")]
+    if len(names) != 1:
+        raise SystemExit("name one experiment, e.g. +experiment=most_similar")
+    return names[0]
+
+
+def _run_overrides(run_dir: Path) -> list[str]:
+    """The overrides a run directory was started with, less those of how it ran (seeds, threads)."""
+    import yaml
+
+    path = run_dir / ".hydra" / "overrides.yaml"
+    if not path.exists():
+        return []
+    skip = ("+experiment=", "seed=", "trials=", "threads=", "progress=", "cache_dir=", "hydra.", "stop_after_episode=")
+    return [o for o in yaml.safe_load(path.read_text()) if not o.startswith(skip)]
+
+
+def _cached_fleet_samples(cache: Path, env: str, agents: list[int], seed: int) -> dict:
+    """The fleet agents' pre-training samples of ``seed`` from a pre-training cache directory."""
+    from fleet_rl.fleet.checkpoint import episodes_from_state, read_checkpoint
+
+    fixed = {}
+    for a in agents:
+        found = sorted(cache.glob(f"pretrain-{env}-agent{a}-seed{seed}-*.pt"))
+        if len(found) != 1:
+            raise SystemExit(f"{len(found)} pre-training entries of agent {a}, seed {seed} in {cache}")
+        fixed[a] = episodes_from_state(read_checkpoint(found[0])["episodes"])
+    return fixed
+
+
+def _profile_tables(trial, stats_before, stats_after, warmed: bool) -> list[str]:
+    lines = [
+        "",
+        "fits:",
+        "| model | role | n | start | iterations | evaluations | seconds |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for f in trial.fit_reports:
+        r = f["report"]
+        lines.append(
+            f"| {f['model'].replace('|', ',')} | {f['role']} | {r.n} | {r.start} | {r.iterations} "
+            f"| {r.evaluations} | {r.seconds:.1f} |"
+        )
+    lines += ["", "policy searches (side by side):"]
+    lines += ["| policy | policies searched | restarts | L-BFGS rounds | iterations | rollouts | seconds |"]
+    lines += ["|---|---|---|---|---|---|---|"]
+    for owner, r in zip(trial.owners, trial.search_reports, strict=True):
+        lines.append(
+            f"| agent {owner} | {r.policies} | {r.restarts} | {r.rounds} | {r.iterations} | {r.evaluations} "
+            f"| {r.seconds:.1f} |"
+        )
+    sizes = {b: stats_after.sizes.get(b, 0) - stats_before.get(b, 0) for b in stats_after.sizes}
+    sizes = {b: c for b, c in sorted(sizes.items()) if c}
+    lines.append(
+        "batched rollouts: " + ", ".join(f"{c} of B={b}" for b, c in sizes.items())
+        if sizes
+        else "batched rollouts: none"
+    )
+    t = trial.timings
+    rest = t["episode"] - t["fits"] - t["searches"]
+    lines += [
+        "",
+        f"episode: fits {t['fits']:.1f} s, policy searches {t['searches']:.1f} s, the rest {rest:.1f} s; "
+        f"total {t['episode']:.1f} s" + ("" if warmed else " (no warm starts)"),
+    ]
+    return lines
+
+
+def _run_trial(args, overrides: list[str], seed: int):
+    """``(cfg, plan, trial, episodes)``: a fresh trial of a finished run's experiment, configured
+    with the run directory's own overrides plus ``overrides``, and that run's episodes of ``seed``
+    (``{agent: [Episode, ...]}``, episode 0 the random one). The fleet agents' samples come from
+    the pre-training cache ``args.cache``."""
+    from hydra import compose, initialize_config_dir
+
+    from fleet_rl.fleet.checkpoint import load_samples
+    from fleet_rl.fleet.cli import CONFIG_DIR
+    from fleet_rl.fleet.runner import build_plan, trial_setup
+    from fleet_rl.fleet.trial import Trial
+
+    name = _experiment_name(overrides)
+    run_dir = Path(args.run_dir) if args.run_dir else _REPRODUCTION / "runs" / name
+    composed = [f"+experiment={name}", *_run_overrides(run_dir)]
+    composed += [o for o in overrides if not o.startswith("+experiment=")]
+    composed += [f"seed={seed}", "trials=1", f"threads={args.threads}", "progress=false", "cache_dir=unused"]
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        cfg = compose("config", overrides=composed)
+    plan = build_plan(cfg)
+    if plan.sweep:
+        plan.close()
+        raise SystemExit("a sweep's run holds several trials per seed: give one experiment of one trial")
+    trials = [t for t in load_samples(run_dir) if t["seed"] == seed]
+    if not trials:
+        plan.close()
+        raise SystemExit(f"no finished trial of seed {seed} in {run_dir}")
+    fixed = _cached_fleet_samples(Path(args.cache), plan.base.name, plan.fleet_agents, seed)
+    return cfg, plan, Trial(trial_setup(plan, 0, fixed, seed)), trials[0]["episodes"], run_dir
+
+
+def _at_episode(trial, episodes: dict, k: int) -> None:
+    """Put ``trial`` at the start of episode ``k``: the run's episodes ``0 ... k-1`` as its data."""
+    trial.data = {a: list(e[:k]) for a, e in episodes.items()}
+    trial.next_episode = k
+
+
+def _learned_episodes(episodes: dict) -> int:
+    return min(len(e) for e in episodes.values()) - 1
+
+
+def bench_profile(args) -> None:
+    """One learned episode of an experiment, profiled on a finished run's real data.
+
+    The run directory's checkpoint (default ``results/reproduction/runs/NAME``) holds every finished
+    trial's episodes; the trial of ``--seed`` is given its episodes ``0 ... k-1`` and runs episode
+    ``k`` with this code and the run's own overrides plus the ones given here, in this process (no
+    file of the run directory is written). The fleet agents' samples come from the pre-training
+    cache ``--cache``. With warm starts on (the default), the models' hyperparameters at ``k - 1``
+    come first from a fit of episode ``k - 1``'s data (not timed). The policies start from a fresh
+    policy of the trial's seed, not from the run's own (a checkpoint of a finished trial keeps its
+    samples only). Prints a table of every fit and every policy search, and the episode's wall time
+    split into fits, searches and the rest (acting in the environment).
+    """
+    from fleet_rl.memory import keep_freed_memory
+    from fleet_rl.pilco import lockstep
+
+    keep_freed_memory()
+    torch.set_num_threads(args.threads)
+    cfg, plan, trial, episodes, run_dir = _run_trial(args, args.overrides, args.seed)
+    k = args.episode
+    if not 1 <= k <= _learned_episodes(episodes):
+        plan.close()
+        raise SystemExit(f"--episode must be in [1, {_learned_episodes(episodes)}] for {run_dir}, got {k}")
+    warm = cfg.model.refit_iterations is not None and k > 1
+    if warm:  # the models as they were after episode k - 1's fits
+        _at_episode(trial, episodes, k - 1)
+        trial.fit()
+    _at_episode(trial, episodes, k)
+    before = dict(lockstep.stats.sizes)
+    trial.step()
+    plan.close()
+    print(
+        f"profile: {cfg.experiment.name} seed {args.seed}, learned episode {k} on the data of episodes 0-{k - 1} "
+        f"of {run_dir}, {args.threads} thread(s), refit_iterations={cfg.model.refit_iterations}, "
+        f"torch {torch.__version__}"
+    )
+    print("\n".join(_profile_tables(trial, before, lockstep.stats, warm)))
+
+
+def bench_heldout(args) -> None:
+    """Warm refits against cold fits on a finished run's data: how well each predicts the target's
+    next, held-out episode.
+
+    For each seed, the trial's models are fitted at every learned episode ``1 ... max(--episodes)``
+    as a run fits them, each refit continuing from the previous episode's hyperparameters (warm);
+    at each episode ``k`` of ``--episodes`` they are also fitted from the data (cold, as with
+    ``model.refit_iterations=null``). The measure is the mean log predictive density (nats per
+    transition, summed over outputs, observation noise included) of the target's episode ``k``
+    transitions (which neither fit saw) under the target's process of the model its policy is
+    searched through, and its wall time. Prints one row per seed and episode and the mean warm-minus-
+    cold difference, and writes them to ``--csv``.
+    """
+    import pandas as pd
+
+    from fleet_rl.fleet.guard import heldout_log_likelihood
+    from fleet_rl.memory import keep_freed_memory
+    from fleet_rl.pilco.loop import transitions
+
+    keep_freed_memory()
+    torch.set_num_threads(args.threads)
+    rows = []
+    for seed in args.seeds:
+        _, plan, warm, episodes, _ = _run_trial(args, args.overrides, seed)
+        _, cold_plan, cold, _, _ = _run_trial(args, [*args.overrides, "model.refit_iterations=null"], seed)
+        owner = warm.owners[0]
+        spec = warm.setup.fleet.specs[owner]
+        for k in range(1, max(args.episodes) + 1):
+            _at_episode(warm, episodes, k)
+            plans_w, _, _ = warm.fit()
+            if k not in args.episodes:
+                continue
+            _at_episode(cold, episodes, k)
+            plans_c, _, _ = cold.fit()
+            x, y = transitions(episodes[owner][k : k + 1], spec)
+            for how, trial, plans in (("warm", warm, plans_w), ("cold", cold, plans_c)):
+                p = plans[0]
+                seconds = sum(f["report"].seconds for f in trial.fit_reports)
+                iterations = sum(f["report"].iterations for f in trial.fit_reports)
+                lpd = heldout_log_likelihood(p.model, p.agents.index(owner), x, y)
+                rows.append(
+                    {
+                        "experiment": warm.setup.labels["experiment"],
+                        "seed": seed,
+                        "episode": k,
+                        "fit": how,
+                        "n": int(p.model.train_inputs.shape[0]),
+                        "shared_with": p.chosen,
+                        "iterations": iterations,
+                        "fit_seconds": round(seconds, 2),
+                        "heldout_lpd": lpd,
+                    }
+                )
+                print(
+                    f"seed {seed} episode {k} {how}: held-out {lpd:.4f} nats per transition, "
+                    f"{iterations} iterations, {seconds:.1f} s",
+                    flush=True,
+                )
+        plan.close()
+        cold_plan.close()
+    frame = pd.DataFrame(rows)
+    if args.csv:
+        frame.to_csv(args.csv, index=False)
+    wide = frame.pivot_table(index=["seed", "episode"], columns="fit", values=["heldout_lpd", "fit_seconds"])
+    diff = wide["heldout_lpd"]["warm"] - wide["heldout_lpd"]["cold"]
+    ratio = wide["fit_seconds"]["warm"] / wide["fit_seconds"]["cold"]
+    for (seed, k), d in diff.items():
+        print(f"seed {seed} episode {k}: warm - cold {d:+.4f} nats per transition, fit time {ratio[(seed, k)]:.2f}x")
+    print(f"mean warm - cold: {diff.mean():+.4f} nats per transition; worst {diff.min():+.4f}")
+
+
 def _at_least(low: int):
     """An argparse type: an integer >= ``low``."""
 
@@ -634,7 +859,31 @@ def main(argv=None) -> None:
     p.add_argument("--csv", default=None, help="also write the table here (fleet_report reads it)")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="more overrides for every run")
     p.set_defaults(func=bench_fleet)
-    args = parser.parse_args(argv)
+    p = sub.add_parser("profile", help="one learned episode of a finished run, profiled: fits, searches, the rest")
+    p.add_argument("--episode", type=_at_least(1), default=6, help="k: the learned episode to run")
+    p.add_argument("--seed", type=_at_least(0), default=0, help="the run's trial to take the data of")
+    p.add_argument("--run-dir", default=None, help="default: results/reproduction/runs/NAME")
+    p.add_argument("--cache", default=str(_REPRODUCTION / "cache"), help="the fleet agents' pre-training cache")
+    p.add_argument("--threads", type=_at_least(1), default=1)
+    p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="+experiment=NAME and more overrides")
+    p.set_defaults(func=bench_profile)
+    p = sub.add_parser(
+        "heldout", help="warm refits against cold fits: held-out prediction of a finished run's next episode"
+    )
+    p.add_argument("--episodes", type=_at_least(1), nargs="+", default=[3, 6])
+    p.add_argument("--seeds", type=_at_least(0), nargs="+", default=[0])
+    p.add_argument("--run-dir", default=None, help="default: results/reproduction/runs/NAME")
+    p.add_argument("--cache", default=str(_REPRODUCTION / "cache"), help="the fleet agents' pre-training cache")
+    p.add_argument("--threads", type=_at_least(1), default=1)
+    p.add_argument("--csv", default=None, help="also write the rows here")
+    p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="+experiment=NAME and more overrides")
+    p.set_defaults(func=bench_heldout)
+    args, extra = parser.parse_known_args(argv)
+    if extra and args.cmd in ("profile", "heldout"):  # overrides after the options (argparse stops at the first)
+        args.overrides += [e for e in extra if not e.startswith("-")]
+        extra = [e for e in extra if e.startswith("-")]
+    if extra:
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
     args.func(args)
 
 

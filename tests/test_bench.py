@@ -80,3 +80,32 @@ def test_bench_device_refuses_what_is_not_a_cuda_device_in_one_line(device):
 def test_bench_refuses_a_count_below_its_minimum(args):
     run = _bench(*args, check=False)
     assert run.returncode == 2 and "error: argument" in run.stderr.strip().splitlines()[-1], run.stderr
+
+
+PROFILE = ["+experiment=dependent_gp", "optim.iterations=1", "optim.restarts=0", "model.fit_iterations=3"]
+
+
+def test_bench_profile_tables_every_fit_and_search_of_a_committed_episode():
+    warm = _bench("profile", *PROFILE, "model.refit_iterations=2", "--episode", "2").stdout
+    # episode 2 of the committed dependent_gp run: 2 agents x 2 episodes x 40 steps
+    assert re.search(r"\| 0,1:dependent \| plan \| 160 \| warm \| [0-2] \| [0-9]+ \| [0-9.]+ \|", warm)
+    assert re.search(r"\| agent 0 \| 1 \| 0 \| 1 \| [0-9]+ \| [0-9]+ \| [0-9.]+ \|", warm)
+    assert re.search(rf"episode: fits {NUMBER} s, policy searches {NUMBER} s, the rest {NUMBER} s", warm)
+    cold = _bench("profile", *PROFILE, "model.refit_iterations=null", "--episode", "2").stdout
+    assert re.search(r"\| 0,1:dependent \| plan \| 160 \| data \| [0-3] \|", cold)
+    assert "(no warm starts)" in cold
+
+
+def test_bench_profile_refuses_an_episode_the_run_does_not_have():
+    bad = _bench("profile", *PROFILE, "--episode", "9", check=False)
+    assert bad.returncode != 0
+    assert bad.stderr.strip().splitlines()[-1] == (
+        f"--episode must be in [1, 7] for {BENCH.parents[1] / 'results/reproduction/runs/dependent_gp'}, got 9"
+    )
+
+
+def test_bench_heldout_compares_warm_refits_with_cold_fits():
+    out = _bench("heldout", *PROFILE, "model.refit_iterations=2", "--episodes", "2").stdout
+    assert re.search(rf"seed 0 episode 2 warm: held-out -?{NUMBER} nats per transition, [0-9]+ iterations", out)
+    assert re.search(rf"seed 0 episode 2 cold: held-out -?{NUMBER} nats per transition", out)
+    assert re.search(rf"mean warm - cold: [+-]{NUMBER} nats per transition", out)

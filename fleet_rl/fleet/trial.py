@@ -149,6 +149,8 @@ class Trial:
         # every model's hyperparameters after its latest fit, by model name: its next fit starts there
         self.fit_states: dict[str, dict[str, torch.Tensor]] = {}
         self.fit_reports: list[dict] = []  # this episode's fits: name, role and FitReport
+        self.search_reports: list[SearchReport] = []  # this episode's policy searches
+        self.timings: dict[str, float] = {}  # this episode's wall seconds (step)
 
     # ------------------------------------------------------------------ state
     def snapshot(self) -> dict:
@@ -371,17 +373,35 @@ class Trial:
         return row
 
     # ------------------------------------------------------------------ one episode
+    def fit(self) -> tuple[list[_Plan], dict, list[dict]]:
+        """Fit episode ``next_episode``'s models (every policy's, as :meth:`step` does first),
+        without searching or acting; ``(plans, fitted models by choice, correlation matrices)``.
+        Each model's hyperparameters go to :attr:`fit_states`, what it did to :attr:`fit_reports`."""
+        cache: dict = {}
+        matrices: list[dict] = []
+        self.model_record = {}  # this episode's models
+        self.fit_reports = []
+        return [self._model_for(o, cache, matrices) for o in self.owners], cache, matrices  # in order
+
     def step(self) -> tuple[list[dict], list[dict]]:
-        """Run episode ``next_episode`` for every learner; return its ``(rows, correlation matrices)``."""
+        """Run episode ``next_episode`` for every learner; return its ``(rows, correlation matrices)``.
+
+        :attr:`timings` then holds the episode's wall seconds (``fits``, ``searches``, ``episode``),
+        :attr:`search_reports` every policy's :class:`~fleet_rl.pilco.search.SearchReport`.
+        """
         s, k = self.setup, self.next_episode
         plans: list[_Plan | None] = [None] * len(self.policies)
         matrices: list[dict] = []
+        t0 = time.perf_counter()
+        self.search_reports = []
         if k > 0:
-            cache: dict = {}
-            self.model_record = {}  # this episode's models
-            self.fit_reports = []
-            models = [self._model_for(o, cache, matrices) for o in self.owners]  # fits, in order
+            models, cache, matrices = self.fit()
+            t1 = time.perf_counter()
             plans = self._searches(models, cache, matrices)
+            self.search_reports = [p.search for p in plans]
+        else:
+            t1 = t0
+        t2 = time.perf_counter()
         rows = []
         for a in s.learners:
             i = self._policy_index(a)
@@ -391,6 +411,7 @@ class Trial:
             self.data[a].append(ep)
             rows.append(self._row(a, k, ep, plans[i]))
         self.next_episode = k + 1
+        self.timings = {"fits": t1 - t0, "searches": t2 - t1, "episode": time.perf_counter() - t0}
         return rows, matrices
 
     def samples(self) -> dict[int, list[Episode]]:
