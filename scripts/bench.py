@@ -9,6 +9,7 @@ python scripts/bench.py trial      # target-only PILCO, 10 seeds: one lockstep p
 python scripts/bench.py fleet      # +experiment=fleet, N = 1 ... 32 members: wall time per episode, peak memory
 python scripts/bench.py profile +experiment=most_similar --episode 6   # one episode of a committed run, profiled
 python scripts/bench.py heldout +experiment=all_agents --episodes 3 6  # warm refits against cold fits, held out
+python scripts/bench.py floor      # the [P, n, n] floor of a cart-pole rollout step beside the whole rollout
 
 Each n of ``moments`` runs in a fresh process, so the peak memory it prints belongs to that n alone
 (the resident set of the process, libraries included; the imports alone are printed first), and
@@ -595,7 +596,7 @@ def _profile_tables(trial, stats_before, stats_after, warmed: bool) -> list[str]
             f"| {r.evaluations} | {r.seconds:.1f} |"
         )
     lines += ["", "policy searches (side by side):"]
-    lines += ["| policy | policies searched | restarts | L-BFGS rounds | iterations | rollouts | seconds |"]
+    lines += ["| policy | policies searched | restarts | rounds | line searches | rollouts | seconds |"]
     lines += ["|---|---|---|---|---|---|---|"]
     for owner, r in zip(trial.owners, trial.search_reports, strict=True):
         lines.append(
@@ -770,6 +771,56 @@ def bench_heldout(args) -> None:
     print(f"mean warm - cold: {diff.mean():+.4f} nats per transition; worst {diff.min():+.4f}")
 
 
+def bench_floor(args) -> None:
+    """The floor of a moment-matched rollout at ``n`` GP points (``M`` inducing inputs under FITC):
+    the ``[P, n, n]`` work of its output covariance that no reordering removes, beside the whole
+    rollout (forward and backward) on a synthetic model of the same size.
+
+    Per step and output pair ``P = E(E+1)/2`` the covariance needs ``Q = exp(·)`` of an ``[n, n]``
+    exponent (one product of thin ``[n, D + 2]`` factors), and its gradient two thin products
+    with ``Q`` (four for the ``E`` diagonal pairs). Times those alone, as one batched call each,
+    and the whole 40-step rollout of the cart-pole's 4 outputs and 6 inputs.
+    """
+    from fleet_rl.memory import keep_freed_memory
+    from fleet_rl.pilco.policy import RBFPolicy
+    from fleet_rl.pilco.rollout import TaskSpec, rollout
+
+    keep_freed_memory()
+    torch.set_num_threads(args.threads)
+    spec = TaskSpec.cartpole()
+    e, d = spec.state_dim, len(spec.gp_inputs) + 1
+    p = e * (e + 1) // 2
+    g = torch.Generator().manual_seed(0)
+    terms = _synthetic_gp(3, args.n, d, e).predictive_terms(0)
+    m = terms.inputs.shape[0]
+    left = torch.randn(p, m, d + 2, generator=g, dtype=torch.float64) * 0.1
+    right = torch.randn(p, d + 2, m, generator=g, dtype=torch.float64) * 0.1
+    thin = torch.randn(p, m, d + 1, generator=g, dtype=torch.float64)
+    q = torch.matmul(left, right)
+    t_exp = _timed(lambda: torch.exp(q), args.repeats)
+    t_exponent = _timed(lambda: torch.matmul(left, right), args.repeats)
+    t_products = _timed(lambda: (torch.matmul(q, thin), torch.matmul(thin.mT, q)), args.repeats)
+    t_diag = _timed(lambda: (torch.matmul(q[:e], thin[:e]), torch.matmul(thin[:e].mT, q[:e])), args.repeats)
+    floor = t_exp + t_exponent + t_products + t_diag
+    pol = RBFPolicy(len(spec.policy_inputs), 1, spec.u_max, 10, generator=g)
+
+    def fwd_bwd():
+        pol.zero_grad()
+        r, _, _ = rollout(pol, terms, spec, args.horizon)
+        r.sum().backward()
+
+    whole = _timed(fwd_bwd, args.repeats) / args.horizon
+    print(
+        f"floor: cart-pole GP, n={args.n} ({m} points in the covariance), {args.threads} thread(s), "
+        f"best of {args.repeats}"
+    )
+    print(
+        f"  per step: exp of [{p}, {m}, {m}] {t_exp * 1e3:.2f} ms, its exponent {t_exponent * 1e3:.2f} ms, "
+        f"the gradient's products {(t_products + t_diag) * 1e3:.2f} ms: floor {floor * 1e3:.2f} ms"
+    )
+    print(f"  the whole rollout, forward and backward: {whole * 1e3:.2f} ms per step ({whole / floor:.1f}x the floor)")
+
+
 def _at_least(low: int):
     """An argparse type: an integer >= ``low``."""
 
@@ -859,6 +910,12 @@ def main(argv=None) -> None:
     p.add_argument("--csv", default=None, help="also write the table here (fleet_report reads it)")
     p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="more overrides for every run")
     p.set_defaults(func=bench_fleet)
+    p = sub.add_parser("floor", help="the [P, n, n] floor of a rollout step beside the whole rollout")
+    p.add_argument("--n", type=_at_least(1), default=1500)
+    p.add_argument("--horizon", type=_at_least(1), default=40)
+    p.add_argument("--repeats", type=_at_least(1), default=5)
+    p.add_argument("--threads", type=_at_least(1), default=1)
+    p.set_defaults(func=bench_floor)
     p = sub.add_parser("profile", help="one learned episode of a finished run, profiled: fits, searches, the rest")
     p.add_argument("--episode", type=_at_least(1), default=6, help="k: the learned episode to run")
     p.add_argument("--seed", type=_at_least(0), default=0, help="the run's trial to take the data of")

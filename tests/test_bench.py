@@ -109,3 +109,9 @@ def test_bench_heldout_compares_warm_refits_with_cold_fits():
     assert re.search(rf"seed 0 episode 2 warm: held-out -?{NUMBER} nats per transition, [0-9]+ iterations", out)
     assert re.search(rf"seed 0 episode 2 cold: held-out -?{NUMBER} nats per transition", out)
     assert re.search(rf"mean warm - cold: [+-]{NUMBER} nats per transition", out)
+
+
+def test_bench_floor_sets_the_rollout_beside_its_floor():
+    out = _bench("floor", "--n", "40", "--horizon", "2", "--repeats", "1").stdout
+    assert re.search(rf"exp of \[10, 40, 40\] {NUMBER} ms, .* floor {NUMBER} ms", out)
+    assert re.search(rf"forward and backward: {NUMBER} ms per step \({NUMBER}x the floor\)", out)

@@ -143,6 +143,7 @@ def bfgs_minimize(
     x0: torch.Tensor,
     line_searches: int,
     max_evals: int = 30,
+    on_line_search: Callable[[], None] | None = None,
 ) -> tuple[torch.Tensor, float]:
     """Minimise ``fun`` from ``x0`` by BFGS with ``minimize.m``'s line search (module docstring).
 
@@ -152,6 +153,7 @@ def bfgs_minimize(
         x0: ``[P]`` float64 start; ``fun`` must be finite there.
         line_searches: the budget (pilco-matlab's ``opt.length``).
         max_evals: evaluations per line search (``opt.MFEPLS``).
+        on_line_search: called at the start of every line search (to count them).
 
     Returns:
         ``(x [P], f)``: where the last line search ended (``f <= f(x0)``; after a failed line
@@ -178,6 +180,8 @@ def bfgs_minimize(
         if norm == 0:
             break
         step = max(min(step, 1.0 / norm), 1e-7 / norm)
+        if on_line_search is not None:
+            on_line_search()
         point, ok = _LineSearch(fun, x, f, g, r, max_evals).run(step)  # a finite point, f <= f(x)
         if ok:
             t, y = point.a * r, point.g - g

@@ -46,8 +46,7 @@ class SearchReport:
         restarts: times the fresh policies were called in (a search that ended on the plateau, or
             whose start could not be rolled out).
         rounds: optimiser histories started (L-BFGS rounds; one per search for ``minimize``/Adam).
-        iterations: optimiser iterations (L-BFGS: one line search each; Adam: steps; not counted for
-            ``minimize``).
+        iterations: optimiser iterations (L-BFGS and ``minimize``: line searches; Adam: steps).
         evaluations: rollouts with their gradient, rejected trial points included.
         seconds: wall time.
     """
@@ -212,7 +211,7 @@ def optimise_policy(
                     break
         elif method == "minimize":
             report.rounds += 1
-            _run_minimize(params, closure, iterations)
+            _run_minimize(params, closure, iterations, report)
         elif method == "adam":
             report.rounds += 1
             report.iterations += iterations
@@ -227,7 +226,7 @@ def optimise_policy(
     return best["value"]
 
 
-def _run_minimize(params: list[torch.Tensor], closure, line_searches: int) -> None:
+def _run_minimize(params: list[torch.Tensor], closure, line_searches: int, report: SearchReport) -> None:
     """:func:`~fleet_rl.pilco.minimize.bfgs_minimize` of ``closure``'s ``-V`` over the flattened ``params``."""
 
     def fun(x: torch.Tensor):
@@ -236,7 +235,10 @@ def _run_minimize(params: list[torch.Tensor], closure, line_searches: int) -> No
         loss = closure()  # raises EvaluationFailed where the rollout or the policy's Cholesky fails
         return float(loss.detach()), torch.cat([p.grad.reshape(-1) for p in params]).clone()
 
-    bfgs_minimize(fun, parameters_to_vector(params).detach().clone(), line_searches)
+    def counted() -> None:
+        report.iterations += 1
+
+    bfgs_minimize(fun, parameters_to_vector(params).detach().clone(), line_searches, on_line_search=counted)
 
 
 def optimise_with_restarts(
