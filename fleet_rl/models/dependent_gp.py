@@ -38,7 +38,7 @@ from fleet_rl.models.moments import PredictiveTerms, check_info, moment_match_ex
 from fleet_rl.models.posterior import Posterior, agent_terms, exact_posterior, fitc_posterior, inducing_subset
 from fleet_rl.models.posterior import predict as exact_predict
 
-__all__ = ["DependentGP", "Coupling", "Posterior", "FitReport"]
+__all__ = ["DependentGP", "Coupling", "Posterior"]
 
 log = logging.getLogger(__name__)
 

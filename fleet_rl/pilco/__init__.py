@@ -9,7 +9,7 @@ from fleet_rl.pilco.lockstep import lockstep_map
 from fleet_rl.pilco.loop import Episode, make_policy, pilco, run_episode, transitions
 from fleet_rl.pilco.policy import PolicyForm, RBFPolicy, Squash
 from fleet_rl.pilco.rollout import RolloutError, TaskSpec, rollout
-from fleet_rl.pilco.search import Method, expected_return, optimise_policy, optimise_with_restarts
+from fleet_rl.pilco.search import Method, SearchReport, expected_return, optimise_policy, optimise_with_restarts
 
 __all__ = [
     "Episode",
@@ -24,6 +24,7 @@ __all__ = [
     "make_policy",
     "optimise_policy",
     "optimise_with_restarts",
+    "SearchReport",
     "pilco",
     "rollout",
     "run_episode",
