@@ -672,7 +672,9 @@ def bench_profile(args) -> None:
     come first from a fit of episode ``k - 1``'s data (not timed). The policies start from a fresh
     policy of the trial's seed, not from the run's own (a checkpoint of a finished trial keeps its
     samples only). Prints a table of every fit and every policy search, and the episode's wall time
-    split into fits, searches and the rest (acting in the environment).
+    split into fits, searches and the rest (acting in the environment). ``--count`` runs the next
+    episodes too, in the same process, each on the run's own data up to it: the later ones show the
+    steady state of what a run reuses between episodes (``optim.compile``'s compilation).
     """
     from fleet_rl.memory import keep_freed_memory
     from fleet_rl.pilco import lockstep
@@ -680,24 +682,28 @@ def bench_profile(args) -> None:
     keep_freed_memory()
     torch.set_num_threads(args.threads)
     cfg, plan, trial, episodes, run_dir = _run_trial(args, args.overrides, args.seed)
-    k = args.episode
-    if not 1 <= k <= _learned_episodes(episodes):
+    last = _learned_episodes(episodes)
+    ks = list(range(args.episode, args.episode + args.count))
+    if not 1 <= ks[0] <= ks[-1] <= last:
         plan.close()
-        raise SystemExit(f"--episode must be in [1, {_learned_episodes(episodes)}] for {run_dir}, got {k}")
-    warm = cfg.model.refit_iterations is not None and k > 1
-    if warm:  # the models as they were after episode k - 1's fits
-        _at_episode(trial, episodes, k - 1)
+        if args.count == 1:
+            raise SystemExit(f"--episode must be in [1, {last}] for {run_dir}, got {args.episode}")
+        raise SystemExit(f"--episode {args.episode} --count {args.count} runs past {run_dir}'s last episode {last}")
+    refit = cfg.model.refit_iterations is not None
+    if refit and ks[0] > 1:  # the models as they were after episode k - 1's fits
+        _at_episode(trial, episodes, ks[0] - 1)
         trial.fit()
-    _at_episode(trial, episodes, k)
-    before = dict(lockstep.stats.sizes)
-    trial.step()
+    for k in ks:  # one process: what a run's later episodes reuse (compilation, caches) is reused here
+        _at_episode(trial, episodes, k)
+        before = dict(lockstep.stats.sizes)
+        trial.step()
+        print(
+            f"profile: {cfg.experiment.name} seed {args.seed}, learned episode {k} on the data of episodes 0-{k - 1} "
+            f"of {run_dir}, {args.threads} thread(s), refit_iterations={cfg.model.refit_iterations}, "
+            f"torch {torch.__version__}"
+        )
+        print("\n".join(_profile_tables(trial, before, lockstep.stats, refit and k > 1)), flush=True)
     plan.close()
-    print(
-        f"profile: {cfg.experiment.name} seed {args.seed}, learned episode {k} on the data of episodes 0-{k - 1} "
-        f"of {run_dir}, {args.threads} thread(s), refit_iterations={cfg.model.refit_iterations}, "
-        f"torch {torch.__version__}"
-    )
-    print("\n".join(_profile_tables(trial, before, lockstep.stats, warm)))
 
 
 def bench_heldout(args) -> None:
@@ -918,6 +924,7 @@ def main(argv=None) -> None:
     p.set_defaults(func=bench_floor)
     p = sub.add_parser("profile", help="one learned episode of a finished run, profiled: fits, searches, the rest")
     p.add_argument("--episode", type=_at_least(1), default=6, help="k: the learned episode to run")
+    p.add_argument("--count", type=_at_least(1), default=1, help="run episodes k ... k + count - 1, one process")
     p.add_argument("--seed", type=_at_least(0), default=0, help="the run's trial to take the data of")
     p.add_argument("--run-dir", default=None, help="default: results/reproduction/runs/NAME")
     p.add_argument("--cache", default=str(_REPRODUCTION / "cache"), help="the fleet agents' pre-training cache")

@@ -86,9 +86,11 @@ PROFILE = ["+experiment=dependent_gp", "optim.iterations=1", "optim.restarts=0",
 
 
 def test_bench_profile_tables_every_fit_and_search_of_a_committed_episode():
-    warm = _bench("profile", *PROFILE, "model.refit_iterations=2", "--episode", "2").stdout
+    warm = _bench("profile", *PROFILE, "model.refit_iterations=2", "--episode", "2", "--count", "2").stdout
+    assert re.findall(r"learned episode ([0-9]) on the data of episodes 0-", warm) == ["2", "3"]
     # episode 2 of the committed dependent_gp run: 2 agents x 2 episodes x 40 steps
     assert re.search(r"\| 0,1:dependent \| plan \| 160 \| warm \| [0-2] \| [0-9]+ \| [0-9.]+ \|", warm)
+    assert re.search(r"\| 0,1:dependent \| plan \| 240 \| warm \|", warm)  # episode 3 continues from 2
     assert re.search(r"\| agent 0 \| 1 \| 0 \| 1 \| [0-9]+ \| [0-9]+ \| [0-9.]+ \|", warm)
     assert re.search(rf"episode: fits {NUMBER} s, policy searches {NUMBER} s, the rest {NUMBER} s", warm)
     cold = _bench("profile", *PROFILE, "model.refit_iterations=null", "--episode", "2").stdout
