@@ -33,7 +33,7 @@ from gpytorch.kernels import RBFKernel, ScaleKernel
 from fleet_rl._checks import as_float64, brief, check_gaussian_batch, flag, integer, one_of, positive
 from fleet_rl.kernels import SphericalCoregionalizationKernel, check_correlation
 from fleet_rl.models.exact_mll import CholeskyError, exact_mll, robust_cholesky
-from fleet_rl.models.fit import FitReport, fit_marginal_likelihood, penalised_loss
+from fleet_rl.models.fit import FitReport, fit_marginal_likelihood
 from fleet_rl.models.moments import PredictiveTerms, check_info, moment_match_ex, prepare
 from fleet_rl.models.posterior import Posterior, agent_terms, exact_posterior, fitc_posterior, inducing_subset
 from fleet_rl.models.posterior import predict as exact_predict
@@ -511,14 +511,17 @@ class DependentGP(torch.nn.Module):
             return fit_marginal_likelihood(self, self.fit_iterations)
         reason = self._load_warm_start(warm_start)
         if reason is None:
-            return fit_marginal_likelihood(self, self.refit_iterations, self.refit_tolerance, start="warm")
+            try:  # raises where the likelihood is not finite at the warm start itself
+                return fit_marginal_likelihood(self, self.refit_iterations, self.refit_tolerance, start="warm")
+            except (FloatingPointError, CholeskyError) as err:
+                reason = f"its likelihood cannot be evaluated there: {str(err).splitlines()[0]}"
         log.warning("warm start of the GP fit not usable (%s): starting from the data", reason)
         self.set_data(self.train_inputs, self.train_targets, self.train_agents)  # the data-based start
         return fit_marginal_likelihood(self, self.fit_iterations, start="fallback")
 
     def _load_warm_start(self, warm_start: Mapping[str, torch.Tensor]) -> str | None:
-        """Load ``warm_start`` into the modules; ``None``, or why it is not usable (then the modules
-        are rebuilt by the caller)."""
+        """Load ``warm_start`` into the modules; ``None``, or why it is not usable (a missing or
+        extra parameter, another shape, a non-finite value); the caller rebuilds the modules then."""
         gp = self._require_data()
         own = dict(gp.named_parameters())
         if not isinstance(warm_start, Mapping) or set(warm_start) != set(own):
@@ -535,13 +538,6 @@ class DependentGP(torch.nn.Module):
             for k, v in warm_start.items():
                 own[k].copy_(v)
         self._invalidate()
-        try:
-            with torch.no_grad():
-                loss = penalised_loss(self)
-        except (FloatingPointError, CholeskyError) as err:
-            return f"its likelihood cannot be evaluated: {str(err).splitlines()[0]}"
-        if not bool(torch.isfinite(loss)):
-            return "its likelihood is not finite"
         return None
 
     def _fit_rows(self, agents: torch.Tensor) -> torch.Tensor | None:
