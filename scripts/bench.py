@@ -621,10 +621,10 @@ def _profile_tables(trial, stats_before, stats_after, warmed: bool) -> list[str]
 
 
 def _run_trial(args, overrides: list[str], seed: int):
-    """``(cfg, plan, trial, episodes)``: a fresh trial of a finished run's experiment, configured
-    with the run directory's own overrides plus ``overrides``, and that run's episodes of ``seed``
-    (``{agent: [Episode, ...]}``, episode 0 the random one). The fleet agents' samples come from
-    the pre-training cache ``args.cache``."""
+    """``(cfg, plan, trial, episodes, run_dir)``: a fresh trial of a finished run's experiment,
+    configured with the run directory's own overrides plus ``overrides``, and that run's episodes
+    of ``seed`` (``{agent: [Episode, ...]}``, episode 0 the random one). The fleet agents' samples
+    come from the pre-training cache ``args.cache``."""
     from hydra import compose, initialize_config_dir
 
     from fleet_rl.fleet.checkpoint import load_samples
