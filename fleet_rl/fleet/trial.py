@@ -322,7 +322,6 @@ class Trial:
         t0 = time.perf_counter()
         spec = s.fleet.specs[owner]
         restarts = s.seeding.restart_generator(self.next_episode, owner)
-        plan.search = SearchReport()
         plan.predicted = optimise_with_restarts(
             policy,
             plan.terms,

@@ -30,7 +30,7 @@ from fleet_rl._checks import finite_grads, reject_trial_point
 from fleet_rl.errors import NumericalError
 from fleet_rl.models.exact_mll import CholeskyError
 
-__all__ = ["FitReport", "fit_marginal_likelihood", "penalised_loss"]
+__all__ = ["FitReport", "fit_marginal_likelihood"]
 
 
 @dataclass
@@ -54,12 +54,6 @@ class FitReport:
     seconds: float = 0.0
 
 
-def penalised_loss(model) -> torch.Tensor:
-    """The fit's objective: ``(-log p(y) + penalty) / n`` (a scalar, differentiable)."""
-    n = model.train_inputs.shape[0]
-    return (-model.marginal_log_likelihood() + model.penalty()) / n
-
-
 def fit_marginal_likelihood(model, iterations: int, tolerance_change: float = 1e-9, start: str = "data") -> FitReport:
     """Maximise ``model``'s penalised exact marginal likelihood with at most ``iterations`` L-BFGS
     iterations, in place, leaving it at the best point seen.
@@ -80,8 +74,9 @@ def fit_marginal_likelihood(model, iterations: int, tolerance_change: float = 1e
     """
     gp = model._require_data()
     params = [p for p in gp.parameters() if p.requires_grad]
+    n = model.train_inputs.shape[0]
     t0 = time.perf_counter()
-    report = FitReport(n=int(model.train_inputs.shape[0]), start=start)
+    report = FitReport(n=int(n), start=start)
     opt = torch.optim.LBFGS(
         params, lr=1.0, max_iter=iterations, line_search_fn="strong_wolfe", tolerance_change=tolerance_change
     )
@@ -91,7 +86,7 @@ def fit_marginal_likelihood(model, iterations: int, tolerance_change: float = 1e
         opt.zero_grad()
         report.evaluations += 1
         try:
-            loss = penalised_loss(model)
+            loss = (-model.marginal_log_likelihood() + model.penalty()) / n
             if not torch.isfinite(loss):
                 raise NumericalError("marginal likelihood became non-finite during the fit")
             loss.backward()

@@ -58,6 +58,14 @@ class SearchReport:
     evaluations: int = 0
     seconds: float = 0.0
 
+    def add(self, other: SearchReport) -> None:
+        """Add ``other``'s counts (a search run beside this one) to these; ``seconds`` stays."""
+        self.policies += other.policies
+        self.restarts += other.restarts
+        self.rounds += other.rounds
+        self.iterations += other.iterations
+        self.evaluations += other.evaluations
+
 
 def expected_return(policy, gp: PredictiveTerms, spec: TaskSpec, horizon: int, compile: bool = False) -> torch.Tensor:
     """``V = Σ_{t=1..H} E[R(s_t)]``, averaged over a batch of start distributions (a scalar).
@@ -305,10 +313,7 @@ def optimise_with_restarts(
             lambda i: search_from(candidates[i], "a fresh policy", counts[i]), range(len(candidates))
         )
         for c in counts:
-            report.policies += c.policies
-            report.rounds += c.rounds
-            report.iterations += c.iterations
-            report.evaluations += c.evaluations
+            report.add(c)
         tried += len(candidates)
         for candidate, (value, err) in zip(candidates, outcomes, strict=True):
             failure = err or failure
