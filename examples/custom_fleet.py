@@ -2,7 +2,7 @@
 
 Three pendulums of your choosing (here 0.8, 1.0 and 1.6 kg, one with a longer pole) act randomly
 for one episode each; a :class:`~fleet_rl.DependentGP` over all their transitions learns how
-similar their dynamics are (the learned ``C``), and target-only PILCO (:func:`fleet_rl.pilco.pilco`)
+similar their dynamics are (the learned ``C``), and target-only PILCO (:func:`fleet_rl.fleet.pilco`)
 learns a policy for the first one. The same runs as an experiment with ``env.agents=[...]`` on the
 command line (``python scripts/run.py +experiment=dependent_gp 'env.agents=[{mass:0.8},{mass:1.6}]'``).
 
@@ -17,8 +17,8 @@ import numpy as np
 import torch
 
 from fleet_rl import DependentGP, make_fleet
-from fleet_rl.fleet import make_fleet_env
-from fleet_rl.pilco import pilco, run_episode, transitions
+from fleet_rl.fleet import make_fleet_env, pilco
+from fleet_rl.pilco import run_episode, transitions
 
 MEMBERS = [{"mass": 0.8}, {"mass": 1.0, "length": 1.2}, {"mass": 1.6}]
 

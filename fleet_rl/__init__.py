@@ -17,6 +17,7 @@ from fleet_rl.errors import (  # noqa: E402
     NumericalError,
     RunDirectoryError,
     RunFailedError,
+    WriteError,
 )
 from fleet_rl.kernels import SphericalCoregionalizationKernel  # noqa: E402
 from fleet_rl.models import Coupling, DependentGP  # noqa: E402
@@ -36,6 +37,7 @@ __all__ = [
     "RunFailedError",
     "SphericalCoregionalizationKernel",
     "TaskSpec",
+    "WriteError",
     "__version__",
     "make_fleet",
 ]

@@ -10,8 +10,10 @@
   or not valid; :class:`~fleet_rl.models.exact_mll.CholeskyError` (a kernel matrix that stays
   indefinite after the bounded jitter) and :class:`~fleet_rl.models.moments.MomentMatchingError`
   (with :class:`~fleet_rl.pilco.rollout.RolloutError`) are its subclasses;
-* :class:`RunFailedError` (also a ``RuntimeError``): a run that a driver (``scripts/reproduce.py``,
-  ``scripts/fleet.py``) started exited with an error; its log is named.
+* :class:`RunFailedError` (also a ``RuntimeError``): a run that a driver (``fleet-rl reproduce``,
+  ``fleet-rl fleet``) started exited with an error; its log is named;
+* :class:`WriteError` (also an ``OSError``): a result or checkpoint file cannot be written (a full
+  disk); the files written before it are intact, and the same command continues the run.
 
 Bad argument values of the library's functions and classes (a negative mass, a wrong shape) stay
 ``ValueError``, as in the Python standard library.
@@ -19,7 +21,7 @@ Bad argument values of the library's functions and classes (a negative mass, a w
 
 from __future__ import annotations
 
-__all__ = ["FleetRLError", "ConfigError", "RunDirectoryError", "NumericalError", "RunFailedError"]
+__all__ = ["FleetRLError", "ConfigError", "RunDirectoryError", "NumericalError", "RunFailedError", "WriteError"]
 
 
 class FleetRLError(Exception):
@@ -40,3 +42,7 @@ class NumericalError(FleetRLError, FloatingPointError):
 
 class RunFailedError(FleetRLError, RuntimeError):
     """A run that a driver started as a subprocess exited with an error."""
+
+
+class WriteError(FleetRLError, OSError):
+    """A file cannot be written (a full disk or quota); what was written before is intact."""

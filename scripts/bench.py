@@ -394,7 +394,7 @@ def bench_batch(args) -> None:
 
 # target-only PILCO in pilco-matlab's scenarios: the pendulum in the settings of the comparison
 # with pilco-matlab (pseudo-input policy of 20 bases, L-BFGS, 75 iterations, 3 restarts), the cart-pole
-# as the cart-pole experiments run it (fleet_rl/conf/scenario/cartpole.yaml)
+# as the cart-pole experiments run it (conf/scenario/cartpole.yaml)
 _TRIAL_PRESETS = {
     "pendulum": [
         "+experiment=target_only",
@@ -571,7 +571,7 @@ def _run_overrides(run_dir: Path) -> list[str]:
 
 def _cached_fleet_samples(cache: Path, env: str, agents: list[int], seed: int) -> dict:
     """The fleet agents' pre-training samples of ``seed`` from a pre-training cache directory."""
-    from fleet_rl.fleet.checkpoint import episodes_from_state, read_checkpoint
+    from fleet_rl.fleet.state import episodes_from_state, read_checkpoint
 
     fixed = {}
     for a in agents:
@@ -625,19 +625,18 @@ def _run_trial(args, overrides: list[str], seed: int):
     configured with the run directory's own overrides plus ``overrides``, and that run's episodes
     of ``seed`` (``{agent: [Episode, ...]}``, episode 0 the random one). The fleet agents' samples
     come from the pre-training cache ``args.cache``."""
-    from hydra import compose, initialize_config_dir
+    from hydra import compose, initialize_config_module
 
-    from fleet_rl.fleet.checkpoint import load_samples
-    from fleet_rl.fleet.cli import CONFIG_DIR
-    from fleet_rl.fleet.runner import build_plan, trial_setup
-    from fleet_rl.fleet.trial import Trial
+    from fleet_rl.experiments.checkpoint import load_samples
+    from fleet_rl.experiments.runner import build_plan, trial_setup
+    from fleet_rl.fleet.loop import Trial
 
     name = _experiment_name(overrides)
     run_dir = Path(args.run_dir) if args.run_dir else _REPRODUCTION / "runs" / name
     composed = [f"+experiment={name}", *_run_overrides(run_dir)]
     composed += [o for o in overrides if not o.startswith("+experiment=")]
     composed += [f"seed={seed}", "trials=1", f"threads={args.threads}", "progress=false", "cache_dir=unused"]
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+    with initialize_config_module(config_module="fleet_rl.conf", version_base="1.3"):
         cfg = compose("config", overrides=composed)
     plan = build_plan(cfg)
     if plan.sweep:
@@ -723,7 +722,7 @@ def bench_heldout(args) -> None:
 
     from fleet_rl.fleet.guard import heldout_log_likelihood
     from fleet_rl.memory import keep_freed_memory
-    from fleet_rl.pilco.loop import transitions
+    from fleet_rl.pilco.episodes import transitions
 
     keep_freed_memory()
     torch.set_num_threads(args.threads)

@@ -8,7 +8,7 @@ import logging
 import sys
 
 from fleet_rl.errors import FleetRLError
-from fleet_rl.fleet.collect import collect
+from fleet_rl.reports.collect import collect
 
 
 def main() -> None:

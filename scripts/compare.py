@@ -1,6 +1,6 @@
 """Compare one experiment between two collected sweeps, paired by seed (total learned return).
 
-python scripts/compare.py --a results/earlier/pendulum.csv --b results/earlier/compiled_pendulum.csv \\
+python scripts/compare.py --a eager/pendulum.csv --b compiled/pendulum.csv \\
     [--experiment dependent_gp] [--agent 0] [--labels eager compiled]
 
 Several files on one side are concatenated (e.g. two disjoint sets of seeds). Prints the number of
@@ -15,8 +15,8 @@ import sys
 import pandas as pd
 
 from fleet_rl.errors import FleetRLError
-from fleet_rl.fleet.plots import compare_sweeps
-from fleet_rl.fleet.results import read_table
+from fleet_rl.experiments.results import read_table
+from fleet_rl.reports.plots import compare_sweeps
 
 COLUMNS = ["experiment", "seed", "agent", "episode", "return"]
 

@@ -11,7 +11,7 @@ import argparse
 import sys
 
 from fleet_rl.errors import FleetRLError
-from fleet_rl.fleet.collect import compute_time
+from fleet_rl.reports.collect import compute_time
 
 
 def main() -> None:

@@ -1,7 +1,7 @@
-"""The fleet experiment's results: ``python scripts/fleet.py [--trials K] [--jobs J] [--out DIR] [KEY=VALUE ...]``
-(see fleet_rl.fleet.fleet_results)."""
+"""The fleet experiment's results: ``python scripts/fleet.py [--trials K] [--jobs J] [--out DIR] [KEY=VALUE ...]``,
+the same as ``fleet-rl fleet`` (see fleet_rl.drivers.fleet_study)."""
 
-from fleet_rl.fleet.fleet_results import main
+from fleet_rl.drivers.fleet_study import main
 
 if __name__ == "__main__":
-    main()
+    main(prog="python scripts/fleet.py")

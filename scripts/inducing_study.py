@@ -27,9 +27,9 @@ def study(args) -> None:
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
+    from fleet_rl.experiments.checkpoint import load_samples
+    from fleet_rl.experiments.runner import fleet_members
     from fleet_rl.fleet.agents import make_fleet_env
-    from fleet_rl.fleet.checkpoint import load_samples
-    from fleet_rl.fleet.runner import fleet_members
     from fleet_rl.pilco import expected_return, optimise_with_restarts, run_episode, transitions
 
     torch.set_num_threads(args.threads)

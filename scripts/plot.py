@@ -7,7 +7,7 @@ import argparse
 import sys
 
 from fleet_rl.errors import FleetRLError
-from fleet_rl.fleet.plots import make_figures, summary
+from fleet_rl.reports.plots import make_figures, summary
 
 
 def main() -> None:

@@ -1,7 +1,7 @@
-"""Reproduce the paper: ``python scripts/reproduce.py [--quick] [--trials K] [--out DIR] [KEY=VALUE ...]``
-(see fleet_rl.fleet.reproduce)."""
+"""Reproduce the paper: ``python scripts/reproduce.py [--quick] [--trials K] [--out DIR] [KEY=VALUE ...]``,
+the same as ``fleet-rl reproduce`` (see fleet_rl.drivers.reproduce)."""
 
-from fleet_rl.fleet.reproduce import main
+from fleet_rl.drivers.reproduce import main
 
 if __name__ == "__main__":
-    main()
+    main(prog="python scripts/reproduce.py")

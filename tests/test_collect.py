@@ -12,8 +12,7 @@ import pytest
 import torch
 
 from fleet_rl.errors import RunDirectoryError
-from fleet_rl.fleet.collect import collect, compute_time
-from fleet_rl.fleet.results import (
+from fleet_rl.experiments.results import (
     CORRELATION_COLUMNS,
     EPISODE_COLUMNS,
     SELECTION_COLUMNS,
@@ -21,6 +20,7 @@ from fleet_rl.fleet.results import (
     write_csv,
     write_json,
 )
+from fleet_rl.reports.collect import collect, compute_time
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -223,7 +223,7 @@ def test_compute_time_counts_a_lockstep_episode_by_its_slowest_fit_and_search(tm
 
 
 def test_summary_gives_no_interval_for_a_single_trial(tmp_path):
-    from fleet_rl.fleet.plots import ci95, summary
+    from fleet_rl.reports.plots import ci95, summary
 
     assert np.isnan(ci95([3.0]))
     assert ci95([1.0, 2.0, 3.0]) == pytest.approx(4.302652729911275 / 3**0.5)  # t(0.975, 2) * sd 1 / sqrt(3)
@@ -243,7 +243,7 @@ def test_summary_gives_no_interval_for_a_single_trial(tmp_path):
 def test_paired_comparisons_use_the_seeds_both_experiments_ran():
     from scipy import stats
 
-    from fleet_rl.fleet.plots import paired_comparisons, totals
+    from fleet_rl.reports.plots import paired_comparisons, totals
 
     a_tot, b_tot = [3.0, 5.0, 4.0], [1.0, 2.0, 4.5]
     rows = []
@@ -274,7 +274,7 @@ def _totals_frame(experiment: str, per_seed: dict[int, float]) -> pd.DataFrame:
 def test_compare_sweeps_pairs_the_common_seeds(tmp_path):
     from scipy import stats
 
-    from fleet_rl.fleet.plots import compare_sweeps
+    from fleet_rl.reports.plots import compare_sweeps
 
     a = _totals_frame("dependent_gp", {0: 10.0, 1: 20.0, 2: 30.0, 5: 1.0})
     b = _totals_frame("dependent_gp", {0: 8.0, 1: 21.0, 2: 25.0, 7: 1.0})

@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 import pytest
-from hydra import compose, initialize_config_dir
+from hydra import compose, initialize_config_module
 
-from fleet_rl.fleet.cli import CONFIG_DIR, one_line
-from fleet_rl.fleet.config import EXPERIMENTS
+from fleet_rl.experiments.compose import one_line
+from fleet_rl.experiments.config import EXPERIMENTS
 
 
 def _compose(*overrides):
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+    with initialize_config_module(config_module="fleet_rl.conf", version_base="1.3"):
         return compose("config", overrides=list(overrides))
 
 

@@ -20,8 +20,8 @@ from conftest import random_terms
 
 from fleet_rl._checks import rollout_device
 from fleet_rl.models.moments import stack_terms
+from fleet_rl.pilco.episodes import make_policy
 from fleet_rl.pilco.lockstep import Request, evaluate_returns, lockstep_map
-from fleet_rl.pilco.loop import make_policy
 from fleet_rl.pilco.policy import PolicyBatch
 from fleet_rl.pilco.rollout import RolloutError, TaskSpec, rollout
 from fleet_rl.pilco.search import optimise_policy

@@ -19,8 +19,9 @@ import pytest
 import torch
 
 from fleet_rl.errors import ConfigError, RunDirectoryError
-from fleet_rl.fleet.checkpoint import FORMAT, load_samples
-from fleet_rl.fleet.results import CORRELATION_COLUMNS, EPISODE_COLUMNS
+from fleet_rl.experiments.checkpoint import load_samples
+from fleet_rl.experiments.results import CORRELATION_COLUMNS, EPISODE_COLUMNS
+from fleet_rl.fleet.state import FORMAT
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN = [sys.executable, str(ROOT / "scripts" / "run.py")]
@@ -256,7 +257,7 @@ def test_a_run_directory_in_use_is_refused(tmp_path):
     """A second process given a run directory that a run holds stops with a one-line error and
     writes no checkpoint or results there (two sweep jobs that share a directory cannot write over
     each other's; the ``.hydra/`` record is written only once a run has passed its checks)."""
-    from fleet_rl.fleet.checkpoint import file_lock
+    from fleet_rl._files import file_lock
 
     out = tmp_path / "busy"
     with file_lock(out / "run", wait=False) as taken:
@@ -385,7 +386,7 @@ def test_a_sweep_with_one_bad_job_starts_none(tmp_path):
 
 
 def test_a_sweep_is_checked_as_its_jobs_will_run():
-    from fleet_rl.fleet.cli import check_sweep
+    from fleet_rl.experiments.compose import check_sweep
 
     # the default cache_dir resolves ${hydra:runtime.cwd}, as it does in a running job
     check_sweep(["-m", "+experiment=most_similar,all_agents", "seed=0,5", "hydra/launcher=joblib"])

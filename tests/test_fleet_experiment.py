@@ -16,14 +16,13 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
+from hydra import compose, initialize_config_module
 
-from fleet_rl.fleet.cli import CONFIG_DIR
-from fleet_rl.fleet.fleet_report import STRATEGIES, _claims_scale, area_under_curve, common_episode
+from fleet_rl.experiments.runner import fleet_members
 from fleet_rl.fleet.guard import guard_shares, heldout_log_likelihood, holdout_split
-from fleet_rl.fleet.runner import fleet_members
 from fleet_rl.fleet.sharing import top_partners
 from fleet_rl.models import DependentGP
+from fleet_rl.reports.fleet_report import STRATEGIES, _claims_scale, area_under_curve, common_episode
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN = [sys.executable, str(ROOT / "scripts" / "run.py")]
@@ -174,7 +173,7 @@ def test_the_guard_chooses_alone_on_data_from_unrelated_dynamics(seed):
 
 
 def test_guard_holds_out_the_newest_episode_or_half_of_the_only_one():
-    from fleet_rl.pilco.loop import Episode
+    from fleet_rl.pilco.episodes import Episode
     from fleet_rl.pilco.rollout import TaskSpec
 
     spec = TaskSpec.pendulum(1.0, 2.5, 0.5)
@@ -187,7 +186,7 @@ def test_guard_holds_out_the_newest_episode_or_half_of_the_only_one():
 
 
 def _compose(*overrides):
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+    with initialize_config_module(config_module="fleet_rl.conf", version_base="1.3"):
         return compose("config", overrides=["+experiment=fleet", *overrides])
 
 
@@ -239,7 +238,7 @@ def test_areas_of_unfinished_runs_cover_only_the_episodes_every_run_has():
 
 
 def test_each_claim_compares_its_two_strategies_over_the_episodes_both_have():
-    from fleet_rl.fleet.fleet_report import _against_independent, _claim_guard, _claim_sharing, _unfinished
+    from fleet_rl.reports.fleet_report import _against_independent, _claim_guard, _claim_sharing, _unfinished
 
     def rows(strategy, episodes, value):
         return [

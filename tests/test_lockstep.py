@@ -5,8 +5,8 @@ import torch
 from conftest import random_terms
 
 from fleet_rl.models.moments import MomentMatchingError, PredictiveTerms, stack_terms
+from fleet_rl.pilco.episodes import make_policy
 from fleet_rl.pilco.lockstep import Request, evaluate_returns, lockstep_map
-from fleet_rl.pilco.loop import make_policy
 from fleet_rl.pilco.policy import PolicyBatch
 from fleet_rl.pilco.rollout import TaskSpec, rollout
 from fleet_rl.pilco.search import optimise_policy

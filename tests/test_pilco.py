@@ -287,7 +287,7 @@ def test_pilco_loop_and_plateau_restarts():
     import gymnasium as gym
 
     from fleet_rl.envs.fleet import PENDULUM_ID
-    from fleet_rl.pilco.loop import pilco
+    from fleet_rl.fleet import pilco
 
     def run(restarts):
         env = gym.make(PENDULUM_ID)
@@ -466,7 +466,7 @@ def test_noisy_policy_input_without_noise_is_the_plain_rollout_and_needs_gp_nois
 
 
 def test_policy_length_scales_start_where_asked():
-    from fleet_rl.pilco.loop import make_policy
+    from fleet_rl.pilco.episodes import make_policy
 
     spec = TaskSpec.cartpole()
     pol = make_policy(spec, 10, torch.Generator().manual_seed(0), trig_lengthscale=0.7)

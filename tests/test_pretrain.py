@@ -7,13 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
+from hydra import compose, initialize_config_module
 
-from fleet_rl.fleet.cli import CONFIG_DIR
+import fleet_rl.experiments  # noqa: F401  (registers the config schemas)
 
 
 def _compose(*overrides):
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+    with initialize_config_module(config_module="fleet_rl.conf", version_base="1.3"):
         return compose("config", overrides=list(overrides))
 
 
@@ -29,8 +29,8 @@ def test_concurrent_runs_split_the_pretraining_and_wait_for_the_rest(tmp_path, m
     from omegaconf import OmegaConf
 
     from fleet_rl.fleet import pretrain
-    from fleet_rl.fleet.checkpoint import episodes_to_state, save_state
-    from fleet_rl.pilco.loop import Episode
+    from fleet_rl.fleet.state import episodes_to_state, save_state
+    from fleet_rl.pilco.episodes import Episode
 
     def episode(a):
         return Episode(np.full((3, 4), float(a)), np.zeros((2, 1)), np.ones(2))
@@ -66,8 +66,8 @@ def test_concurrent_runs_split_the_pretraining_and_wait_for_the_rest(tmp_path, m
 
 def test_pretraining_killed_mid_way_continues_from_its_last_episode(tmp_path, monkeypatch):
     """A fleet agent's pre-training is checkpointed per episode; a killed one continues to the same entry."""
+    from fleet_rl.experiments.runner import build_plan
     from fleet_rl.fleet import pretrain
-    from fleet_rl.fleet.runner import build_plan
 
     tiny = ["horizon=5", "optim.iterations=2", "model.fit_iterations=5", "threads=1", "pretrain.iterations=1"]
     cfg = _compose("+experiment=all_agents", *tiny, "pretrain.episodes=2", f"cache_dir={tmp_path}")
@@ -105,8 +105,8 @@ def test_pretraining_killed_mid_way_continues_from_its_last_episode(tmp_path, mo
 
 @pytest.mark.parametrize("override", ["optim.compile=true", "model.inducing_jitter=1e-4", "policy.form=pseudo"])
 def test_every_result_relevant_key_enters_the_pretraining_key(override):
+    from fleet_rl.experiments.runner import build_plan
     from fleet_rl.fleet.pretrain import pretrain_key
-    from fleet_rl.fleet.runner import build_plan
 
     def key(*overrides):
         cfg = _compose("+experiment=all_agents", "seed=0", "cache_dir=cache", *overrides)

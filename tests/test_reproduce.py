@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from fleet_rl.fleet.claims import claims_report
-from fleet_rl.fleet.provenance import machine
-from fleet_rl.fleet.results import EPISODE_COLUMNS
+from fleet_rl.experiments.provenance import machine
+from fleet_rl.experiments.results import EPISODE_COLUMNS
+from fleet_rl.reports.claims import claims_report
 
 ROOT = Path(__file__).resolve().parents[1]
 REPRODUCE = [sys.executable, str(ROOT / "scripts" / "reproduce.py")]
@@ -196,7 +196,7 @@ def test_claims_follow_the_stated_rules(tmp_path):
 
 
 def test_a_split_experiment_runs_consecutive_blocks_of_the_seeds():
-    from fleet_rl.fleet.reproduce import _runs
+    from fleet_rl.drivers.reproduce import _runs
 
     assert _runs("correlation_sweep", 10) == [
         ("correlation_sweep/seeds_0-4", 0, 5),
@@ -232,7 +232,7 @@ def test_the_record_gives_each_figure_its_wall_time_its_state_and_its_note(tmp_p
 
 
 def test_the_wall_time_record_is_saved_while_the_runs_go_on(tmp_path):
-    from fleet_rl.fleet.reproduce import run_commands, timed_record
+    from fleet_rl.drivers.jobs import run_commands, timed_record
 
     path = tmp_path / "record.json"
     record = {"figures": {"Figure 1": {"wall_seconds": 5.0}}}

@@ -13,8 +13,8 @@ from omegaconf import OmegaConf
 
 from fleet_rl import DependentGP
 from fleet_rl.fleet.agents import make_fleet_env
+from fleet_rl.fleet.loop import Seeding, Trial, TrialSetup
 from fleet_rl.fleet.sharing import DataSharing, Policies
-from fleet_rl.fleet.trial import Seeding, Trial, TrialSetup
 
 
 def _data(n: int = 60):
@@ -93,7 +93,7 @@ def _trial(refit_iterations=25) -> Trial:
         {"_target_": "fleet_rl.models.DependentGP", "coupling": "dependent", "fit_iterations": 20}
         | ({} if refit_iterations == "default" else {"refit_iterations": refit_iterations})
     )
-    policy = OmegaConf.create({"_target_": "fleet_rl.pilco.loop.make_policy", "num_basis": 3})
+    policy = OmegaConf.create({"_target_": "fleet_rl.pilco.make_policy", "num_basis": 3})
     optim = OmegaConf.create(
         {"method": "lbfgs", "iterations": 2, "lr": 0.01, "restarts": 0, "plateau": 0.01}
         | {"unit_steps": False, "compile": False}

@@ -2,7 +2,7 @@
 
 ``PENDULUM_FLEET`` and ``CARTPOLE_FLEET`` are lists of per-agent keyword arguments (agent 0 is
 the target), and ``PAPER_COMMON`` holds the settings every agent of a task shares; all are read
-from the experiments' env configs (``fleet_rl/conf/env/``). ``make_fleet`` turns such a list into
+from the experiments' env configs (``conf/env/``). ``make_fleet`` turns such a list into
 gymnasium environments; ``make_fleet("cartpole")`` builds the paper's fleet as the experiments do.
 
 References:
@@ -14,11 +14,11 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from enum import Enum
-from pathlib import Path
 
 import gymnasium as gym
 from omegaconf import OmegaConf
 
+from fleet_rl import conf
 from fleet_rl._checks import brief, integer
 
 __all__ = [
@@ -45,12 +45,10 @@ PENDULUM_ID = "fleet_rl/PendulumSwingUp-v0"
 CARTPOLE_ID = "fleet_rl/CartPoleSwingUp-v0"
 ENV_IDS = {EnvName.pendulum.value: PENDULUM_ID, EnvName.cartpole.value: CARTPOLE_ID}
 
-_ENV_CONFIGS = Path(__file__).resolve().parents[1] / "conf" / "env"
-
 
 def _paper_config(name: str) -> dict:
-    """``fleet_rl/conf/env/<name>.yaml``: the one place the paper's fleets are written down."""
-    return OmegaConf.to_container(OmegaConf.load(_ENV_CONFIGS / f"{name}.yaml"))
+    """``conf/env/<name>.yaml``: the one place the paper's fleets are written down."""
+    return OmegaConf.to_container(OmegaConf.create(conf.path("env", f"{name}.yaml").read_text()))
 
 
 _PAPER = {name.value: _paper_config(name.value) for name in EnvName}

@@ -47,7 +47,7 @@ import math
 import torch
 
 from fleet_rl._checks import as_float64
-from fleet_rl.pilco.loop import Episode, transitions
+from fleet_rl.pilco.episodes import Episode, transitions
 from fleet_rl.pilco.rollout import TaskSpec
 
 __all__ = ["holdout_split", "heldout_log_likelihood", "guard_shares"]

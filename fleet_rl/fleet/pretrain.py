@@ -21,22 +21,22 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from fleet_rl._checks import rollout_device
+from fleet_rl._files import file_lock
 from fleet_rl.errors import RunDirectoryError
 from fleet_rl.fleet.agents import FleetEnv
-from fleet_rl.fleet.checkpoint import (
+from fleet_rl.fleet.loop import Seeding, Trial, TrialSetup
+from fleet_rl.fleet.sharing import DataSharing, Policies
+from fleet_rl.fleet.state import (
     FORMAT,
     episodes_from_state,
     episodes_to_state,
-    file_lock,
     load_state,
     read_checkpoint,
     save_state,
     stable_hash,
 )
-from fleet_rl.fleet.sharing import DataSharing, Policies
-from fleet_rl.fleet.trial import Seeding, Trial, TrialSetup
+from fleet_rl.pilco.episodes import Episode
 from fleet_rl.pilco.lockstep import lockstep_map, waiting_outside
-from fleet_rl.pilco.loop import Episode
 
 __all__ = ["PRETRAIN_VERSION", "pretrain_key", "pretrain_agent", "fleet_samples"]
 

@@ -1,3 +1,0 @@
-# L-BFGS with strong-Wolfe line search (PILCO); iterations: the iteration cap (default 75). Restarts on a plateau,
-# compile and unit_steps: fleet_rl.fleet.config.OptimConfig
-method: lbfgs

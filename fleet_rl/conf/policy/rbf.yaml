@@ -1,2 +1,0 @@
-# RBF-network policy (fleet_rl.fleet.config.PolicyConfig): num_basis (default 10, the paper's), sine squashing;
-# form: weights, or congp (pilco-matlab's pseudo-targets, sigma_f and sigma_n fixed), or pseudo (those trained too)

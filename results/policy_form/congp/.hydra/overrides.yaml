@@ -1,7 +1,0 @@
-- +experiment=target_only
-- env=pendulum
-- policy.form=congp
-- seed=0
-- trials=10
-- threads=1
-- progress=false
