@@ -571,11 +571,12 @@ def _run_overrides(run_dir: Path) -> list[str]:
 
 def _cached_fleet_samples(cache: Path, env: str, agents: list[int], seed: int) -> dict:
     """The fleet agents' pre-training samples of ``seed`` from a pre-training cache directory."""
+    from fleet_rl.fleet.pretrain import entry_name
     from fleet_rl.fleet.state import episodes_from_state, read_checkpoint
 
     fixed = {}
     for a in agents:
-        found = sorted(cache.glob(f"pretrain-{env}-agent{a}-seed{seed}-*.pt"))
+        found = sorted(cache.glob(entry_name(env, a, seed)))
         if len(found) != 1:
             raise SystemExit(f"{len(found)} pre-training entries of agent {a}, seed {seed} in {cache}")
         fixed[a] = episodes_from_state(read_checkpoint(found[0])["episodes"])

@@ -8,6 +8,7 @@ a ``.pth`` line, and runs from a directory outside the checkout.
 import csv
 import json
 import os
+import shutil
 import site
 import subprocess
 import sys
@@ -23,8 +24,13 @@ TINY = ["episodes=1", "horizon=5", "optim.iterations=2", "model.fit_iterations=3
 def installed(tmp_path_factory):
     """``(bin directory of a venv holding only the wheel, a working directory outside the checkout)``."""
     tmp = tmp_path_factory.mktemp("wheel")
+    source = tmp / "source"  # a copy, so that the build writes nothing into the checkout
+    for name in ("fleet_rl", "conf"):
+        shutil.copytree(ROOT / name, source / name, ignore=shutil.ignore_patterns("__pycache__"))
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy(ROOT / name, source / name)
     subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp / "dist"), str(ROOT)],
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp / "dist"), str(source)],
         check=True,
         capture_output=True,
     )

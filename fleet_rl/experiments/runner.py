@@ -52,7 +52,9 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class ExperimentPlan:
-    """A validated experiment: its trials' fleets and who needs pre-training.
+    """A validated experiment: its trials' fleets, who needs pre-training, and the checked values
+    that its trials are built from. :func:`build_plan` makes it, and is where a configuration is
+    checked; the run path (:func:`trial_setup`, :func:`run_experiment`) trusts it.
 
     Every seed of a lockstep run (``trials``) has environments of its own, since its trial steps them
     while the others step theirs.
@@ -66,6 +68,9 @@ class ExperimentPlan:
     fleet_agents: list[int]  # agents whose samples come from pre-training
     learners: list[int]
     cache_dir: Path | None
+    policies: Policies
+    data: DataSharing
+    device: torch.device | None  # where the policy searches' rollouts run (None: the CPU)
     bases: dict[int, FleetEnv] = dataclasses.field(default_factory=dict)  # base fleet by seed
     trial_fleets: dict[tuple[int, int], FleetEnv] = dataclasses.field(default_factory=dict)  # by (seed, sweep index)
 
@@ -159,7 +164,7 @@ def build_plan(cfg: DictConfig) -> ExperimentPlan:
     if cfg.optim.compile:
         check_compiler()
     try:
-        rollout_device(cfg.device)
+        device = rollout_device(cfg.device)
     except ValueError as err:
         raise ConfigError(str(err)) from None
 
@@ -213,7 +218,8 @@ def build_plan(cfg: DictConfig) -> ExperimentPlan:
 
     cache_dir = Path(cfg.cache_dir) if fleet_agents else None
     base, fleets = fleets_of_a_seed()
-    plan = ExperimentPlan(cfg, exp.name, base, fleets, values, fleet_agents, learners, cache_dir)
+    shared = Policies(exp.policies), DataSharing(exp.data), device
+    plan = ExperimentPlan(cfg, exp.name, base, fleets, values, fleet_agents, learners, cache_dir, *shared)
     for i in range(int(cfg.trials)):
         seed = int(cfg.seed) + i
         plan.bases[seed], seed_fleets = (base, fleets) if i == 0 else fleets_of_a_seed()
@@ -255,8 +261,8 @@ def trial_setup(plan: ExperimentPlan, t: int, fixed: dict, seed: int | None = No
     return TrialSetup(
         fleet=plan.trial_fleets[(seed, t)],
         learners=plan.learners,
-        policies=Policies(cfg.experiment.policies),
-        data=DataSharing(cfg.experiment.data),
+        policies=plan.policies,
+        data=plan.data,
         model=cfg.model,
         policy=cfg.policy,
         optim=cfg.optim,
@@ -267,7 +273,7 @@ def trial_setup(plan: ExperimentPlan, t: int, fixed: dict, seed: int | None = No
         progress=cfg.progress,
         top_k=int(cfg.fleet.top_k),
         select_episodes=int(cfg.fleet.select_episodes),
-        device=rollout_device(cfg.device),
+        device=plan.device,
     )
 
 

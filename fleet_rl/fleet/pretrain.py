@@ -38,7 +38,7 @@ from fleet_rl.fleet.state import (
 from fleet_rl.pilco.episodes import Episode
 from fleet_rl.pilco.lockstep import lockstep_map, waiting_outside
 
-__all__ = ["PRETRAIN_VERSION", "pretrain_key", "pretrain_agent", "fleet_samples"]
+__all__ = ["PRETRAIN_VERSION", "entry_name", "pretrain_key", "pretrain_agent", "fleet_samples"]
 
 log = logging.getLogger(__name__)
 
@@ -134,6 +134,12 @@ def _load_entry(path: Path, key: str) -> list[Episode]:
     return episodes_from_state(entry["episodes"])
 
 
+def entry_name(env: str, agent: int, seed: int, key: str = "*") -> str:
+    """The file name of fleet agent ``agent``'s cache entry for ``seed`` (``key``: its
+    :func:`pretrain_key`; the default ``"*"`` gives the glob pattern of every key's entry)."""
+    return f"pretrain-{env}-agent{agent}-seed{seed}-{key if key == '*' else key[:16]}.pt"
+
+
 def fleet_samples(cfg: DictConfig, fleet: FleetEnv, agents: list[int], cache_dir: Path) -> dict[int, list[Episode]]:
     """The pre-trained samples of fleet ``agents``, from the cache or computed (and cached) now.
 
@@ -143,7 +149,7 @@ def fleet_samples(cfg: DictConfig, fleet: FleetEnv, agents: list[int], cache_dir
     entries = {}
     for a in agents:
         key = pretrain_key(cfg, fleet, a)
-        entries[a] = key, Path(cache_dir) / f"pretrain-{fleet.name}-agent{a}-seed{int(cfg.seed)}-{key[:16]}.pt"
+        entries[a] = key, Path(cache_dir) / entry_name(fleet.name, a, int(cfg.seed), key)
     out: dict[int, list[Episode]] = {}
 
     def take(a: int, wait: bool) -> bool:
