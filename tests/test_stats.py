@@ -92,6 +92,9 @@ def test_detectable_difference_has_the_power_it_claims():
     # large n: the normal approximation (z_0.975 + z_0.8) sd / sqrt(n)
     assert stats.detectable_difference(1.0, 400) == pytest.approx((1.959964 + 0.841621) / 20, rel=5e-3)
     assert stats.detectable_difference(0.0, 5) == 0.0 and math.isnan(stats.detectable_difference(1.0, 1))
+    # two pairs (one degree of freedom), where scipy's noncentral t fails part of its range
+    assert stats.detectable_difference(1.0, 2) == pytest.approx(stats.detectable_difference(2.0, 2) / 2)
+    assert 5.0 < stats.detectable_difference(1.0, 2) < 50.0
 
 
 def test_formats_and_verdicts():

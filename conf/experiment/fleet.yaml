@@ -1,9 +1,12 @@
 # @package _global_
 # A whole fleet learning at once: fleet.size members, every one of them a learner with its own
 # policy, optimised through its own process; episode 0 is random, then each member runs its policy
-# once per episode. Members' pole masses run evenly from 0.5 to 2.5 kg; the last member is
-# deliberately dissimilar (the default 1.0 kg pole, its torque reversed). How members share samples is the strategy
-# group: independent, pooled, dependent, top_k, guarded or guarded_returns (strategy=NAME).
+# once per episode. On the pendulum the members' pole masses run evenly from 0.5 to 2.5 kg; on the
+# cart-pole (env=cartpole) their pole lengths from 0.3 to 0.7 m (the spread of the paper's Table 1;
+# the scenario group sets it). The last member is deliberately dissimilar (the environment's default
+# pole, its torque reversed). How members share samples is the strategy group: independent, pooled,
+# dependent, top_k, guarded or guarded_returns (strategy=NAME); when they join is fleet.arrival
+# (together, newcomers or staggered).
 defaults:
   - /strategy: dependent
   - override /env: pendulum
@@ -19,6 +22,4 @@ experiment:
 
 fleet:
   size: 8
-  spread_param: mass
-  spread: [0.5, 2.5]
   dissimilar: {actuation: -1.0}   # the environment's default pole (pendulum: 1.0 kg), torque reversed

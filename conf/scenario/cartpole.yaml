@@ -12,3 +12,7 @@ policy:
 optim:
   method: minimize
   iterations: 150   # PILCO's cart-pole budget (line searches)
+
+fleet:   # a cart-pole fleet (+experiment=fleet env=cartpole): pole lengths as in the paper's Table 1
+  spread_param: pole_length
+  spread: [0.3, 0.7]

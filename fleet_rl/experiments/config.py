@@ -31,7 +31,7 @@ from omegaconf import II
 
 from fleet_rl import conf
 from fleet_rl.envs.fleet import EnvName
-from fleet_rl.fleet.sharing import DataSharing, Policies
+from fleet_rl.fleet.sharing import Arrival, DataSharing, Policies
 from fleet_rl.models.dependent_gp import Coupling, DependentGP
 from fleet_rl.pilco.episodes import make_policy
 from fleet_rl.pilco.policy import PolicyForm, Squash
@@ -153,6 +153,12 @@ class FleetConfig:
     ``size`` members (agent 0 first): every member has ``env.common`` and ``base``; the first
     ``size - 1`` (all ``size`` where ``dissimilar`` is null) have ``spread_param`` evenly from
     ``spread[0]`` to ``spread[1]``; the last one has ``base`` and ``dissimilar`` instead.
+
+    ``arrival`` says when they join (:class:`~fleet_rl.fleet.sharing.Arrival`): ``together``;
+    ``newcomers``, where members ``0 ... newcomers - 1`` join the others after those have learned
+    alone for ``experience`` episodes (their own PILCO runs, cached as the fleet agents'
+    pre-training is, with ``pretrain.horizon`` and ``pretrain.iterations``); or ``staggered``,
+    where member ``j`` joins at episode ``j * stagger``.
     """
 
     size: int | None = None
@@ -163,6 +169,10 @@ class FleetConfig:
     strategy: str = "none"  # the strategy group's name (a label of the rows)
     top_k: int = 2  # experiment.data=top_k: partners per learner (capped at the other agents' number)
     select_episodes: int = 1  # top_k: the selection fit sees each agent's newest this many episodes
+    arrival: Arrival = Arrival.together  # when the members join: together, newcomers or staggered
+    newcomers: int = 1  # arrival=newcomers: members 0 ... newcomers - 1 join the experienced others
+    experience: int = 5  # arrival=newcomers: learned episodes the others have had alone before they join
+    stagger: int = 2  # arrival=staggered: member j joins at episode j * stagger
 
 
 @dataclass

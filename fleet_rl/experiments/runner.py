@@ -39,7 +39,7 @@ from fleet_rl.experiments.results import EPISODES_CSV, MEMBERS_CSV, write_csv, w
 from fleet_rl.fleet.agents import FleetEnv
 from fleet_rl.fleet.loop import Seeding, Trial, TrialSetup
 from fleet_rl.fleet.pretrain import fleet_samples
-from fleet_rl.fleet.sharing import DataSharing, Policies
+from fleet_rl.fleet.sharing import Arrival, DataSharing, Policies
 from fleet_rl.fleet.state import FORMAT, OWN_DIRECTORY, load_state, read_checkpoint, save_state
 from fleet_rl.memory import keep_freed_memory
 from fleet_rl.pilco.lockstep import lockstep_map
@@ -71,6 +71,8 @@ class ExperimentPlan:
     policies: Policies
     data: DataSharing
     device: torch.device | None  # where the policy searches' rollouts run (None: the CPU)
+    arrivals: dict[int, int]  # the episode at which each learner joins (empty: all at 0)
+    experienced: list[int]  # learners that join with their own earlier episodes (arrival=newcomers)
     bases: dict[int, FleetEnv] = dataclasses.field(default_factory=dict)  # base fleet by seed
     trial_fleets: dict[tuple[int, int], FleetEnv] = dataclasses.field(default_factory=dict)  # by (seed, sweep index)
 
@@ -141,6 +143,35 @@ def fleet_members(cfg: DictConfig) -> list[dict]:
     return members
 
 
+def _arrivals(cfg: DictConfig, n: int, learners: list[int]) -> tuple[dict[int, int], list[int]]:
+    """``(arrivals, experienced)`` of ``cfg.fleet.arrival`` for a fleet of ``n`` members (see
+    :class:`~fleet_rl.experiments.config.FleetConfig`); a one-line ConfigError for bad values."""
+    f = cfg.fleet
+    arrival = Arrival(f.arrival)
+    if arrival == Arrival.together:
+        return {}, []
+    if f.size is None or cfg.experiment.policies != Policies.per_agent or sorted(learners) != list(range(n)):
+        raise ConfigError(
+            f"fleet.arrival={arrival.value} needs a fleet experiment (+experiment=fleet: fleet.size set, "
+            "every member a learner with its own policy)"
+        )
+    if arrival == Arrival.newcomers:
+        newcomers = _need_int(f.newcomers, "fleet.newcomers", 1)
+        if newcomers >= n:
+            raise ConfigError(
+                f"fleet.newcomers must be below fleet.size ({n}) to leave experienced members, got {newcomers}"
+            )
+        _need_int(f.experience, "fleet.experience", 0)
+        return {}, list(range(newcomers, n))
+    stagger = _need_int(f.stagger, "fleet.stagger", 1)
+    if (n - 1) * stagger >= int(cfg.episodes):
+        raise ConfigError(
+            f"fleet.arrival=staggered: the last member joins at episode {(n - 1) * stagger} "
+            f"(fleet.stagger={stagger}, fleet.size={n}), so episodes must be above it, got {cfg.episodes}"
+        )
+    return {a: a * stagger for a in range(n)}, []
+
+
 def build_plan(cfg: DictConfig) -> ExperimentPlan:
     """Check ``cfg`` and build its environments; raise a one-line :class:`~fleet_rl.errors.ConfigError`
     naming any problem."""
@@ -181,11 +212,12 @@ def build_plan(cfg: DictConfig) -> ExperimentPlan:
         _need_int(cfg.fleet.top_k, "fleet.top_k", 1)
         _need_int(cfg.fleet.select_episodes, "fleet.select_episodes", 1)
     fleet_agents = [] if exp.data == DataSharing.own else [a for a in range(n) if a not in learners]
-    if fleet_agents:
+    arrivals, experienced = _arrivals(cfg, n, learners)
+    if fleet_agents or experienced:
         _need_int(cfg.pretrain.episodes, "pretrain.episodes", 0)
         _need_int(cfg.pretrain.horizon, "pretrain.horizon", 1)
         _need_int(cfg.pretrain.iterations, "pretrain.iterations", 0)
-    steps = max(cfg.horizon, cfg.pretrain.horizon if fleet_agents else 1)
+    steps = max(cfg.horizon, cfg.pretrain.horizon if fleet_agents or experienced else 1)
 
     values: list[float | None] = [None]
     if exp.sweep_agent is not None:
@@ -216,9 +248,9 @@ def build_plan(cfg: DictConfig) -> ExperimentPlan:
                 raise ConfigError(f"mass_grid value {v}: {err}") from None
         return base, fleets
 
-    cache_dir = Path(cfg.cache_dir) if fleet_agents else None
+    cache_dir = Path(cfg.cache_dir) if fleet_agents or experienced else None
     base, fleets = fleets_of_a_seed()
-    shared = Policies(exp.policies), DataSharing(exp.data), device
+    shared = Policies(exp.policies), DataSharing(exp.data), device, arrivals, experienced
     plan = ExperimentPlan(cfg, exp.name, base, fleets, values, fleet_agents, learners, cache_dir, *shared)
     for i in range(int(cfg.trials)):
         seed = int(cfg.seed) + i
@@ -248,9 +280,12 @@ def _flatten(state: dict) -> None:
     state["samples"] = [t["samples"] for t in state["trials"] if t["samples"] is not None]
 
 
-def trial_setup(plan: ExperimentPlan, t: int, fixed: dict, seed: int | None = None) -> TrialSetup:
+def trial_setup(
+    plan: ExperimentPlan, t: int, fixed: dict, seed: int | None = None, experience: dict | None = None
+) -> TrialSetup:
     """The :class:`~fleet_rl.fleet.loop.TrialSetup` of ``plan``'s sweep value ``t`` for ``seed``
-    (default ``cfg.seed``); ``fixed``: the fleet agents' samples."""
+    (default ``cfg.seed``); ``fixed``: the fleet agents' samples; ``experience``: the experienced
+    members' own earlier episodes (``arrival=newcomers``)."""
     cfg = plan.cfg
     seed = int(cfg.seed) if seed is None else int(seed)
     labels = {"experiment": plan.name, "env": plan.base.name, "seed": seed}
@@ -274,6 +309,8 @@ def trial_setup(plan: ExperimentPlan, t: int, fixed: dict, seed: int | None = No
         top_k=int(cfg.fleet.top_k),
         select_episodes=int(cfg.fleet.select_episodes),
         device=plan.device,
+        arrivals=plan.arrivals,
+        experience=experience or {},
     )
 
 
@@ -335,13 +372,20 @@ def _seed_cfg(cfg: DictConfig, seed: int) -> DictConfig:
     return out
 
 
-def _fleet_samples(plan: ExperimentPlan, seeds: list[int]) -> dict[int, dict]:
-    """The fleet agents' samples for every seed (pre-trained side by side where not cached)."""
-    if not plan.fleet_agents:
+def _fleet_samples(plan: ExperimentPlan, seeds: list[int], agents: list[int], episodes=None) -> dict[int, dict]:
+    """``agents``' own PILCO samples for every seed (pre-trained side by side where not cached):
+    the fleet agents', or with ``episodes`` set (``pretrain.episodes`` replaced), the experienced
+    members'."""
+    if not agents:
         return {s: {} for s in seeds}
-    got = lockstep_map(
-        lambda s: fleet_samples(_seed_cfg(plan.cfg, s), plan.bases[s], plan.fleet_agents, plan.cache_dir), seeds
-    )
+
+    def cfg_of(seed: int) -> DictConfig:
+        c = _seed_cfg(plan.cfg, seed)
+        if episodes is not None:
+            c.pretrain.episodes = int(episodes)
+        return c
+
+    got = lockstep_map(lambda s: fleet_samples(cfg_of(s), plan.bases[s], agents, plan.cache_dir), seeds)
     return dict(zip(seeds, got, strict=True))
 
 
@@ -412,12 +456,14 @@ def _run_locked(cfg: DictConfig, out_dir: Path, plan: ExperimentPlan, before_com
         log.info("%s %s: resuming after %d finished rows (%s)", plan.name, _seeds_text(cfg), len(state["rows"]), ckpt)
     log.info("%s %s: code %s, config %s, on %s", plan.name, _seeds_text(cfg), version, h[:12], machine())
 
-    fixed = _fleet_samples(plan, sorted({seed for seed, _ in ids}))
+    seeds = sorted({seed for seed, _ in ids})
+    fixed = _fleet_samples(plan, seeds, plan.fleet_agents)
+    experience = _fleet_samples(plan, seeds, plan.experienced, cfg.fleet.experience)
     trials = []
     for (seed, t), slot in zip(ids, state["trials"], strict=True):
         trial = None
         if slot["samples"] is None:  # not finished
-            trial = Trial(trial_setup(plan, t, fixed[seed], seed))
+            trial = Trial(trial_setup(plan, t, fixed[seed], seed, experience[seed]))
             if slot["state"] is not None:
                 trial.restore(slot["state"])
         trials.append(trial)

@@ -106,6 +106,12 @@ class TrialSetup:
         top_k: ``data=top_k``: partners per learner (at most all the other agents).
         select_episodes: ``data=top_k``: the selection fit sees each agent's newest this many episodes.
         device: where the policy search's rollouts run (``None``: the CPU, with the models).
+        arrivals: the episode at which each learner joins the fleet (default 0 for every one); a
+            learner runs a random episode when it joins, and its policy from the next episode on.
+            Until then it has no samples, and no model sees it. Needs ``per_agent`` policies.
+        experience: learners that join with episodes of their own (``{agent: [Episode, ...]}``,
+            e.g. their own earlier PILCO run): they run no random episode, and act with a policy
+            from episode ``max(1, arrival)`` on.
     """
 
     fleet: FleetEnv
@@ -123,6 +129,19 @@ class TrialSetup:
     top_k: int = 2
     select_episodes: int = 1
     device: str | None = None
+    arrivals: dict[int, int] = field(default_factory=dict)
+    experience: dict[int, list[Episode]] = field(default_factory=dict)
+
+    def arrival(self, agent: int) -> int:
+        """The episode at which learner ``agent`` joins."""
+        return int(self.arrivals.get(agent, 0))
+
+    def acts(self, agent: int, episode: int) -> str | None:
+        """What learner ``agent`` does at ``episode``: ``"random"``, ``"policy"`` or ``None``."""
+        start = self.arrival(agent)
+        if agent in self.experience:
+            return "policy" if episode >= max(1, start) else None
+        return "random" if episode == start else ("policy" if episode > start else None)
 
 
 @dataclass
@@ -146,7 +165,7 @@ class Trial:
     def __init__(self, setup: TrialSetup):
         self.setup = setup
         self.rng, self.gen = setup.seeding.generators()
-        self.data: dict[int, list[Episode]] = {a: [] for a in setup.learners}
+        self.data: dict[int, list[Episode]] = {a: list(setup.experience.get(a, [])) for a in setup.learners}
         self.next_episode = 0
         # the agent through whose process each policy is optimised
         self.owners = list(setup.learners) if setup.policies == Policies.per_agent else [setup.learners[0]]
@@ -304,24 +323,29 @@ class Trial:
         chosen.policy_seconds = shared.policy_seconds + alone.policy_seconds
         return chosen
 
-    def _searches(self, models: list[_Plan], cache: dict, matrices: list) -> list[_Plan]:
-        """Every policy's search, side by side; the return guard adds each sharing learner's search
-        through its own model, from a copy of the same policy, and then picks one of the two."""
+    def _searches(self, models: list[_Plan | None], cache: dict, matrices: list) -> list[_Plan | None]:
+        """Every acting policy's search (``None``: a policy not used this episode), side by side;
+        the return guard adds each sharing learner's search through its own model, from a copy of
+        the same policy, and then picks one of the two."""
         s = self.setup
-        jobs = list(zip(self.owners, self.policies, models, strict=True))
+        active = [i for i, m in enumerate(models) if m is not None]  # the owners acting with a policy
+        jobs = [(self.owners[i], self.policies[i], models[i]) for i in active]
         guarded = s.data == DataSharing.guarded_returns
-        pairs = [i for i, m in enumerate(models) if guarded and len(m.agents) > 1]
+        pairs = [i for i in active if guarded and len(models[i].agents) > 1]
         alone = {i: self._alone_plan(self.owners[i], cache, matrices) for i in pairs}
         copies = {i: copy.deepcopy(self.policies[i]) for i in pairs}
         jobs += [(self.owners[i], copies[i], alone[i]) for i in pairs]
-        plans = lockstep_map(lambda job: self._search(*job), jobs)  # the searches side by side
+        searched = lockstep_map(lambda job: self._search(*job), jobs)  # the searches side by side
+        plans: list[_Plan | None] = list(models)
+        for i, plan in zip(active, searched, strict=False):
+            plans[i] = plan
 
-        def choose(i: int) -> _Plan:
+        def choose(i: int) -> _Plan:  # alone[i] was searched in place
             return self._guard_by_return(self.owners[i], self.policies[i], plans[i], copies[i], alone[i])
 
         for i, plan in zip(pairs, lockstep_map(choose, pairs), strict=True):  # own-model rollouts side by side
             plans[i] = plan
-        return plans[: len(self.owners)]
+        return plans
 
     def _search(self, owner: int, policy, plan: _Plan) -> _Plan:
         """Optimise ``owner``'s ``policy`` through ``plan``'s model; the plan with its predicted return."""
@@ -356,6 +380,8 @@ class Trial:
         row = {**self.setup.labels, "agent": agent, "episode": k, "return": ep.ret}
         row.update(predicted_return=None, n_train=0, shared_with=None, correlation=None)
         row.update(fit_seconds=0.0, policy_seconds=0.0)
+        if self.setup.arrivals or self.setup.experience:
+            row.update(arrived=self.setup.arrival(agent), experienced=agent in self.setup.experience)
         if self.setup.data in (DataSharing.guarded, DataSharing.guarded_returns):
             row["guard_gain"] = None if plan is None else plan.guard_gain
         if plan is None:
@@ -387,7 +413,11 @@ class Trial:
         matrices: list[dict] = []
         self.model_record = {}  # this episode's models
         self.fit_reports = []
-        return [self._model_for(o, cache, matrices) for o in self.owners], cache, matrices  # in order
+        k = self.next_episode
+        plans = [
+            self._model_for(o, cache, matrices) if self.setup.acts(o, k) == "policy" else None for o in self.owners
+        ]
+        return plans, cache, matrices  # in order
 
     def step(self) -> tuple[list[dict], list[dict]]:
         """Run episode ``next_episode`` for every learner; return its ``(rows, correlation matrices)``.
@@ -400,22 +430,25 @@ class Trial:
         matrices: list[dict] = []
         t0 = time.perf_counter()
         self.search_reports = []
-        if k > 0:
+        if any(s.acts(o, k) == "policy" for o in self.owners):
             models, cache, matrices = self.fit()
             t1 = time.perf_counter()
             plans = self._searches(models, cache, matrices)
-            self.search_reports = [p.search for p in plans]
+            self.search_reports = [p.search for p in plans if p is not None]
         else:
             t1 = t0
         t2 = time.perf_counter()
         rows = []
         for a in s.learners:
+            act = s.acts(a, k)
+            if act is None:
+                continue
             i = self._policy_index(a)
-            policy = None if k == 0 else self.policies[i]
+            policy = None if act == "random" else self.policies[i]
             env, spec = s.fleet.envs[a], s.fleet.specs[a]
             ep = run_episode(env, spec, s.horizon, policy, self.rng, s.seeding.reset_seed(k, a))
             self.data[a].append(ep)
-            rows.append(self._row(a, k, ep, plans[i]))
+            rows.append(self._row(a, k, ep, None if act == "random" else plans[i]))
         self.next_episode = k + 1
         self.timings = {"fits": t1 - t0, "searches": t2 - t1, "episode": time.perf_counter() - t0}
         return rows, matrices

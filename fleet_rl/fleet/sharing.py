@@ -21,7 +21,15 @@ from enum import Enum
 import numpy as np
 import torch
 
-__all__ = ["Policies", "DataSharing", "candidate_agents", "correlation_matrix", "most_similar", "top_partners"]
+__all__ = [
+    "Arrival",
+    "Policies",
+    "DataSharing",
+    "candidate_agents",
+    "correlation_matrix",
+    "most_similar",
+    "top_partners",
+]
 
 
 class Policies(str, Enum):
@@ -40,6 +48,20 @@ class DataSharing(str, Enum):
     top_k = "top_k"
     guarded = "guarded"
     guarded_returns = "guarded_returns"
+
+
+class Arrival(str, Enum):
+    """When a fleet's members join it.
+
+    * ``together``: every member from episode 0, from scratch;
+    * ``newcomers``: the newcomers join members that have already learned on their own for some
+      episodes (their own PILCO runs), and the whole fleet goes on learning;
+    * ``staggered``: one member joins every few episodes, from scratch.
+    """
+
+    together = "together"
+    newcomers = "newcomers"
+    staggered = "staggered"
 
 
 def candidate_agents(mode: DataSharing, owner: int, available: list[int]) -> tuple[int, ...]:

@@ -19,12 +19,22 @@ seeds each) and writes
   1. *sharing helps*: ``dependent``'s fleet-mean area under the return curve is higher than
      ``independent``'s with a two-sided paired t-test over trials, p < 0.05;
   2. *the guard protects*, for each guarded strategy (``guarded``, ``guarded_returns``): no
-     member's area under it is lower than under ``independent`` with paired p < 0.05 (every
-     member tested, the dissimilar one included);
+     member's area under it is lower than under ``independent`` with a paired t-test whose
+     p-value, Holm-corrected over the members (every member tested, the dissimilar one
+     included), is below 0.05; the uncorrected p-values are given beside;
   3. *scale in time* (from ``bench.py fleet --csv``): at N = 8 the wall time per member-episode is
      at most twice the single-agent run's;
   4. *scale in memory* (the same file): the peak memory above the single-agent run's grows at most
      linearly in N (least-squares slope of its logarithm against log N at most 1.1).
+
+  Every comparison states the smallest difference that its trials could detect at 80% power
+  (:func:`~fleet_rl.reports.stats.detectable_difference`, from the observed spread of the paired
+  differences), and the report lists the code version(s) of every strategy's runs.
+
+Arrivals (``fleet.arrival``): a member's area counts its own learned episodes, those after the
+episode at which it joined (the ``arrived`` column); with ``newcomers``, the fleet-mean area is the
+newcomers' mean (the members that joined with experience are left out of it, and tested per member
+with the rest).
 """
 
 from __future__ import annotations
@@ -42,11 +52,20 @@ from omegaconf import OmegaConf
 from fleet_rl import conf
 from fleet_rl._files import atomic_write_text
 from fleet_rl.errors import RunDirectoryError
-from fleet_rl.experiments.results import MATRICES_JSON, MEMBERS_CSV
+from fleet_rl.experiments.results import MATRICES_JSON, MEMBERS_CSV, STATUS_JSON
 from fleet_rl.reports.plots import save_figure
-from fleet_rl.reports.stats import ALPHA, ci95, format_mean_ci, format_p, paired, verdict
+from fleet_rl.reports.stats import ALPHA, ci95, format_mean_ci, format_p, holm, paired, verdict
 
-__all__ = ["STRATEGIES", "FLEET_CLAIMS_MD", "load_fleet_runs", "common_episode", "area_under_curve", "fleet_report"]
+__all__ = [
+    "STRATEGIES",
+    "FLEET_CLAIMS_MD",
+    "load_fleet_runs",
+    "code_versions",
+    "common_episode",
+    "area_under_curve",
+    "newcomers",
+    "fleet_report",
+]
 
 # the strategies are the files of the ``strategy`` config group, by name; ``independent``, the
 # baseline the others are compared with, first
@@ -82,6 +101,33 @@ def load_fleet_runs(root: str | Path) -> tuple[pd.DataFrame, list[dict], pd.Data
     return pd.concat(frames, ignore_index=True), matrices, members
 
 
+def code_versions(root: str | Path) -> dict[str, list[str]]:
+    """The code versions that ran each strategy's runs below ``root`` (their ``status.json``'s
+    ``code_versions``), in first-seen order, by strategy."""
+    out: dict[str, list[str]] = {}
+    for csv in sorted(Path(root).rglob("episodes.csv")):
+        status = csv.parent / STATUS_JSON
+        df = pd.read_csv(csv, nrows=1)
+        if df.empty or "strategy" not in df or not status.exists():
+            continue
+        seen = out.setdefault(str(df["strategy"].iloc[0]), [])
+        seen += [v for v in json.loads(status.read_text()).get("code_versions", []) if v not in seen]
+    return out
+
+
+def _versions_table(versions: dict[str, list[str]]) -> list[str]:
+    lines = ["The code that ran each strategy (its runs' `status.json`):", ""]
+    lines += ["| strategy | code version(s) |", "|---|---|"]
+    order = [s for s in STRATEGIES if s in versions] + [s for s in versions if s not in STRATEGIES]
+    lines += [f"| {s} | {', '.join(f'`{v}`' for v in versions[s]) or 'not recorded'} |" for s in order]
+    every = {v for vs in versions.values() for v in vs}
+    lines += [
+        "",
+        "Every strategy ran one code version." if len(every) == 1 else "The strategies ran different code versions.",
+    ]
+    return lines
+
+
 def common_episode(df: pd.DataFrame) -> int:
     """The last episode that every strategy's every trial and member has finished: the areas of
     unfinished runs are compared over episodes ``1 ... common_episode(df)`` only."""
@@ -89,10 +135,21 @@ def common_episode(df: pd.DataFrame) -> int:
 
 
 def area_under_curve(df: pd.DataFrame, last: int | None = None) -> pd.DataFrame:
-    """Each trial's and member's total return over the learned episodes ``1 ... last`` (default:
-    all of them): ``[strategy, seed, agent, auc]``."""
-    learned = df[(df["episode"] >= 1) & (df["episode"] <= (df["episode"].max() if last is None else last))]
+    """Each trial's and member's total return over its learned episodes up to episode ``last``
+    (default: all of them), those after the episode at which it joined (``arrived``, 0 without
+    arrivals): ``[strategy, seed, agent, auc]``."""
+    arrived = df["arrived"] if "arrived" in df else 0
+    last = df["episode"].max() if last is None else last
+    learned = df[(df["episode"] > arrived) & (df["episode"] <= last)]
     return learned.groupby(["strategy", "seed", "agent"])["return"].sum().rename("auc").reset_index()
+
+
+def newcomers(df: pd.DataFrame) -> list[int]:
+    """The members whose learning the fleet-mean area measures: all, or with ``arrival=newcomers``
+    those that joined without experience."""
+    if "experienced" not in df:
+        return sorted(int(a) for a in df["agent"].unique())
+    return sorted(int(a) for a in df.loc[~df["experienced"].astype(bool), "agent"].unique())
 
 
 def _summary(values: pd.Series) -> dict:
@@ -117,25 +174,45 @@ def _fleet_pair(df: pd.DataFrame, a: str, b: str):
     ``(last, pairs, mean a - b, paired p, a's areas, b's areas, None)``, or ``(..., why_not)``."""
     auc, last, why_not = _pair_areas(df, a, b)
     if why_not:
-        return 0, 0, math.nan, math.nan, None, None, why_not
-    fleet_auc = auc.groupby(["strategy", "seed"])["auc"].mean().unstack("strategy")
+        return 0, None, None, None, why_not
+    fleet_auc = _fleet_mean(auc, df)
     r = paired(fleet_auc[a], fleet_auc[b])
-    n, diff, p = r.n, r.mean_diff, r.p
-    return last, n, diff, p, fleet_auc[a].dropna(), fleet_auc[b].dropna(), None
+    return last, r, fleet_auc[a].dropna(), fleet_auc[b].dropna(), None
+
+
+def _arrival_text(df: pd.DataFrame) -> str:
+    """How the members joined, from the rows' ``arrived`` and ``experienced`` columns."""
+    if "experienced" in df and df["experienced"].astype(bool).any():
+        new = newcomers(df)
+        return f"newcomers {', '.join(map(str, new))} joining experienced members (the areas are the newcomers')"
+    if "arrived" in df and (df["arrived"] > 0).any():
+        return "joining one after another (each member's area over its own learned episodes)"
+    return "learning at once"
+
+
+def _fleet_mean(auc: pd.DataFrame, df: pd.DataFrame) -> pd.DataFrame:
+    """The fleet-mean area (the mean over the measured members, :func:`newcomers`): ``[seed, strategy]``."""
+    measured = auc[auc["agent"].isin(newcomers(df))]
+    return measured.groupby(["strategy", "seed"])["auc"].mean().unstack("strategy")
+
+
+def _detectable(r) -> str:
+    d = r.detectable
+    return "n/a" if math.isnan(d) else f"{d:.2f}"
 
 
 def _claim_sharing(df: pd.DataFrame, final: int) -> str:
     rule = "sharing helps: dependent > independent (fleet-mean area, paired p < 0.05)"
-    last, n, diff, p, dep, ind, why_not = _fleet_pair(df, "dependent", "independent")
+    last, r, dep, ind, why_not = _fleet_pair(df, "dependent", "independent")
     if why_not:
         return f"| {rule} | {why_not} | not measured |"
     ours = (
-        f"fleet-mean area over learned episodes 1–{last} ({n} trials): "
+        f"fleet-mean area over learned episodes 1–{last} ({r.n} trials): "
         f"dependent {format_mean_ci(dep.mean(), ci95(dep))}, "
-        f"independent {format_mean_ci(ind.mean(), ci95(ind))}; difference {diff:.2f} (paired p = {format_p(p)})"
+        f"independent {format_mean_ci(ind.mean(), ci95(ind))}; difference {r.mean_diff:.2f} "
+        f"(paired p = {format_p(r.p)}; detectable at 80% power: {_detectable(r)})"
     )
-    ok = n >= 2 and diff > 0 and p < ALPHA
-    return f"| {rule} | {ours} | {verdict(ok, last < final)} |"
+    return f"| {rule} | {ours} | {verdict(r.greater, last < final)} |"
 
 
 def _claim_guard(df: pd.DataFrame, members: pd.DataFrame | None, final: int, guard: str = "guarded") -> str:
@@ -143,21 +220,26 @@ def _claim_guard(df: pd.DataFrame, members: pd.DataFrame | None, final: int, gua
     auc, last, why_not = _pair_areas(df, guard, "independent")
     if why_not:
         return f"| {rule} | {why_not} | not measured |"
-    parts, worse = [], []
+    tests = {}
     for agent, part in auc.groupby("agent"):
         t = part.pivot(index="seed", columns="strategy", values="auc")
-        r = paired(t[guard], t["independent"])
-        diff, p = r.mean_diff, r.p
-        if r.lower:
-            worse.append(int(agent))
-        parts.append(f"{agent}: {diff:+.2f} (p = {format_p(p)})")
+        tests[int(agent)] = paired(t[guard], t["independent"])
+    adjusted = dict(zip(tests, holm([r.p for r in tests.values()]), strict=True))
+    parts, worse = [], []
+    for agent, r in tests.items():
+        if r.n >= 2 and r.mean_diff < 0 and adjusted[agent] < ALPHA:
+            worse.append(agent)
+        parts.append(
+            f"{agent}: {r.mean_diff:+.2f} (p = {format_p(r.p)}, Holm {format_p(adjusted[agent])}; "
+            f"detectable {_detectable(r)})"
+        )
     name = ""
     if members is not None and "actuation" in members:
         odd = members.index[members["actuation"].fillna(1.0) != 1.0].tolist()
         name = f"; member {', '.join(map(str, odd))} is the dissimilar one" if odd else ""
     ours = (
         f"{guard} − independent area over learned episodes 1–{last} per member: {'; '.join(parts)}{name}; "
-        f"significantly worse: {worse or 'none'}"
+        f"significantly worse after Holm's correction over {len(tests)} members: {worse or 'none'}"
     )
     return f"| {rule} | {ours} | {verdict(not worse, last < final)} |"
 
@@ -166,18 +248,19 @@ def _against_independent(df: pd.DataFrame) -> list[str]:
     """A table: each strategy's fleet-mean area against ``independent``'s, paired over trials, over
     the learned episodes the two have both finished (a run still behind does not hold the others back)."""
     lines = [
-        "| strategy | learned episodes | trials | fleet-mean area | independent | difference (paired p) |",
-        "|---|---|---|---|---|---|",
+        "| strategy | learned episodes | trials | fleet-mean area | independent | difference (paired p) "
+        "| detectable at 80% power |",
+        "|---|---|---|---|---|---|---|",
     ]
     for strategy in (s for s in STRATEGIES if s != "independent"):
-        last, n, diff, p, ours, ind, why_not = _fleet_pair(df, strategy, "independent")
+        last, r, ours, ind, why_not = _fleet_pair(df, strategy, "independent")
         if why_not:
-            lines.append(f"| {strategy} | {why_not} | | | | |")
+            lines.append(f"| {strategy} | {why_not} | | | | | |")
             continue
         lines.append(
-            f"| {strategy} | 1–{last} | {n} | {format_mean_ci(ours.mean(), ci95(ours))} "
+            f"| {strategy} | 1–{last} | {r.n} | {format_mean_ci(ours.mean(), ci95(ours))} "
             f"| {format_mean_ci(ind.mean(), ci95(ind))} "
-            f"| {diff:+.2f} ({format_p(p)}) |"
+            f"| {r.mean_diff:+.2f} ({format_p(r.p)}) | {_detectable(r)} |"
         )
     return lines
 
@@ -290,7 +373,7 @@ def fleet_report(root: str | Path, out: str | Path | None = None, bench_csv: str
     _plot_returns(table, out / "fleet_returns.png", size)
     _plot_correlation(matrices, out / "fleet_correlation.png")
 
-    fleet_auc = auc.groupby(["strategy", "seed"])["auc"].mean().unstack("strategy")
+    fleet_auc = _fleet_mean(auc, df)
     bench = pd.read_csv(bench_csv) if bench_csv is not None and Path(bench_csv).exists() else None
     area = ", ".join(
         f"{s} {format_mean_ci(fleet_auc[s].dropna().mean(), ci95(fleet_auc[s].dropna()))}"
@@ -299,7 +382,7 @@ def fleet_report(root: str | Path, out: str | Path | None = None, bench_csv: str
     )
     unfinished = _unfinished(df, last, final)
     lines = [
-        f"# The fleet experiment: {size} pendulum members learning at once",
+        f"# The fleet experiment: {size} {df['env'].iloc[0]} members, {_arrival_text(df)}",
         "",
         "Generated by `fleet_rl.reports.fleet_report` from the runs' CSVs; not edited by hand. Rules: the module's",
         "docstring. Area = a member's total return over the learned episodes; fleet-mean area = its mean over members.",
@@ -318,6 +401,8 @@ def fleet_report(root: str | Path, out: str | Path | None = None, bench_csv: str
         "Each strategy against `independent` (fleet-mean area, mean ± 95% CI over trials; two-sided paired t-test):",
         "",
         *_against_independent(df),
+        "",
+        *_versions_table(code_versions(root)),
         "",
     ]
     claims = out / FLEET_CLAIMS_MD

@@ -180,7 +180,11 @@ def detectable_difference(sd: float, n: int, alpha: float = ALPHA, power: float 
     crit = stats.t.ppf(1 - alpha / 2, df)
 
     def shortfall(nc: float) -> float:
-        return stats.nct.sf(crit, df, nc) + stats.nct.cdf(-crit, df, nc) - power
+        upper = stats.nct.sf(crit, df, nc)
+        if math.isnan(upper):
+            upper = 1.0 - stats.nct.cdf(crit, df, nc)
+        lower = stats.nct.cdf(-crit, df, nc)  # the wrong-sign rejections: tiny, and where scipy's
+        return upper + (0.0 if math.isnan(lower) else lower) - power  # series fails (NaN), taken as 0
 
     hi = 1.0
     while shortfall(hi) < 0:
