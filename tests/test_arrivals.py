@@ -185,3 +185,19 @@ def test_the_report_names_every_strategys_code_versions(tmp_path):
         )
         (run / "status.json").write_text(json.dumps({"code_versions": versions}))
     assert code_versions(tmp_path) == {"dependent": ["a" * 40, "b" * 40 + "+dirty"], "independent": ["a" * 40]}
+
+
+def test_the_experienced_members_go_on_from_the_policies_their_own_runs_ended_with(tmp_path):
+    import torch
+
+    out, cache = tmp_path / "run", tmp_path / "cache"
+    proc = _run(out, "strategy=independent", *NEWCOMER, "stop_after_episode=0", cache=cache)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    (slot,) = torch.load(out / "checkpoint.pt", weights_only=True)["trials"]
+    policies = slot["state"]["policies"]  # members 0, 1, 2 after episode 0: no search yet
+    for agent in (1, 2):
+        (entry,) = cache.glob(f"pretrain-pendulum-agent{agent}-seed0-*.pt")
+        ended = torch.load(entry, weights_only=True)["policy"]
+        assert ended.keys() == policies[agent].keys()
+        assert all(torch.equal(ended[k], policies[agent][k]) for k in ended)
+    assert not all(torch.equal(policies[0][k], policies[1][k]) for k in policies[0])  # the newcomer's is fresh

@@ -38,7 +38,7 @@ def test_concurrent_runs_split_the_pretraining_and_wait_for_the_rest(tmp_path, m
     computed = []
     monkeypatch.setattr(pretrain, "pretrain_key", lambda cfg, fleet, a: str(a) * 64)
     monkeypatch.setattr(
-        pretrain, "pretrain_agent", lambda cfg, fleet, a, partial: (computed.append(a) or [episode(a)], [])
+        pretrain, "pretrain_agent", lambda cfg, fleet, a, partial: (computed.append(a) or [episode(a)], [], {})
     )
     cfg = OmegaConf.create({"seed": 0, "pretrain": {"episodes": 1}})
     fleet = SimpleNamespace(name="cartpole", params=[{}] * 5)

@@ -281,11 +281,17 @@ def _flatten(state: dict) -> None:
 
 
 def trial_setup(
-    plan: ExperimentPlan, t: int, fixed: dict, seed: int | None = None, experience: dict | None = None
+    plan: ExperimentPlan,
+    t: int,
+    fixed: dict,
+    seed: int | None = None,
+    experience: dict | None = None,
+    experience_policies: dict | None = None,
 ) -> TrialSetup:
     """The :class:`~fleet_rl.fleet.loop.TrialSetup` of ``plan``'s sweep value ``t`` for ``seed``
-    (default ``cfg.seed``); ``fixed``: the fleet agents' samples; ``experience``: the experienced
-    members' own earlier episodes (``arrival=newcomers``)."""
+    (default ``cfg.seed``); ``fixed``: the fleet agents' samples; ``experience`` and
+    ``experience_policies``: the experienced members' own earlier episodes and the policies they
+    ended with (``arrival=newcomers``)."""
     cfg = plan.cfg
     seed = int(cfg.seed) if seed is None else int(seed)
     labels = {"experiment": plan.name, "env": plan.base.name, "seed": seed}
@@ -311,6 +317,7 @@ def trial_setup(
         device=plan.device,
         arrivals=plan.arrivals,
         experience=experience or {},
+        experience_policies=experience_policies or {},
     )
 
 
@@ -372,10 +379,14 @@ def _seed_cfg(cfg: DictConfig, seed: int) -> DictConfig:
     return out
 
 
-def _fleet_samples(plan: ExperimentPlan, seeds: list[int], agents: list[int], episodes=None) -> dict[int, dict]:
+def _fleet_samples(
+    plan: ExperimentPlan, seeds: list[int], agents: list[int], episodes=None, policies: dict | None = None
+) -> dict[int, dict]:
     """``agents``' own PILCO samples for every seed (pre-trained side by side where not cached):
     the fleet agents', or with ``episodes`` set (``pretrain.episodes`` replaced), the experienced
-    members'."""
+    members'. ``policies``: filled with each seed's ``{agent: policy state_dict}`` they ended with."""
+    if policies is not None:
+        policies.update({s: {} for s in seeds})
     if not agents:
         return {s: {} for s in seeds}
 
@@ -385,7 +396,11 @@ def _fleet_samples(plan: ExperimentPlan, seeds: list[int], agents: list[int], ep
             c.pretrain.episodes = int(episodes)
         return c
 
-    got = lockstep_map(lambda s: fleet_samples(cfg_of(s), plan.bases[s], agents, plan.cache_dir), seeds)
+    def samples(seed: int) -> dict:
+        into = None if policies is None else policies[seed]
+        return fleet_samples(cfg_of(seed), plan.bases[seed], agents, plan.cache_dir, into)
+
+    got = lockstep_map(samples, seeds)
     return dict(zip(seeds, got, strict=True))
 
 
@@ -458,12 +473,13 @@ def _run_locked(cfg: DictConfig, out_dir: Path, plan: ExperimentPlan, before_com
 
     seeds = sorted({seed for seed, _ in ids})
     fixed = _fleet_samples(plan, seeds, plan.fleet_agents)
-    experience = _fleet_samples(plan, seeds, plan.experienced, cfg.fleet.experience)
+    policies: dict[int, dict] = {}
+    experience = _fleet_samples(plan, seeds, plan.experienced, cfg.fleet.experience, policies)
     trials = []
     for (seed, t), slot in zip(ids, state["trials"], strict=True):
         trial = None
         if slot["samples"] is None:  # not finished
-            trial = Trial(trial_setup(plan, t, fixed[seed], seed, experience[seed]))
+            trial = Trial(trial_setup(plan, t, fixed[seed], seed, experience[seed], policies[seed]))
             if slot["state"] is not None:
                 trial.restore(slot["state"])
         trials.append(trial)

@@ -112,6 +112,8 @@ class TrialSetup:
         experience: learners that join with episodes of their own (``{agent: [Episode, ...]}``,
             e.g. their own earlier PILCO run): they run no random episode, and act with a policy
             from episode ``max(1, arrival)`` on.
+        experience_policies: the policies (``state_dict``) such learners end their own runs with,
+            by agent: their first search in the fleet starts there (a missing one: a fresh policy).
     """
 
     fleet: FleetEnv
@@ -131,6 +133,7 @@ class TrialSetup:
     device: str | None = None
     arrivals: dict[int, int] = field(default_factory=dict)
     experience: dict[int, list[Episode]] = field(default_factory=dict)
+    experience_policies: dict[int, dict | None] = field(default_factory=dict)
 
     def arrival(self, agent: int) -> int:
         """The episode at which learner ``agent`` joins."""
@@ -171,6 +174,9 @@ class Trial:
         self.owners = list(setup.learners) if setup.policies == Policies.per_agent else [setup.learners[0]]
         self.make_policy = instantiate(setup.policy, _partial_=True)
         self.policies = [self.make_policy(spec=setup.fleet.specs[a], generator=self.gen) for a in self.owners]
+        for owner, policy in zip(self.owners, self.policies, strict=True):  # experienced: where they left off
+            if setup.experience_policies.get(owner) is not None:
+                policy.load_state_dict(setup.experience_policies[owner])
         self.model_record: dict = {}
         # every model's hyperparameters after its latest fit, by model name: its next fit starts there
         self.fit_states: dict[str, dict[str, torch.Tensor]] = {}

@@ -87,8 +87,9 @@ def pretrain_key(cfg: DictConfig, fleet: FleetEnv, agent: int) -> str:
 
 def pretrain_agent(
     cfg: DictConfig, fleet: FleetEnv, agent: int, partial: Path | None = None
-) -> tuple[list[Episode], list[dict]]:
-    """Target-only PILCO of ``agent`` in its own environment: its episodes and result rows.
+) -> tuple[list[Episode], list[dict], dict]:
+    """Target-only PILCO of ``agent`` in its own environment: its episodes, result rows and the
+    ``state_dict`` of the policy it ends with.
 
     ``partial``: a file where the unfinished pre-training is checkpointed after every episode; an
     existing one (of the same key) is continued from its last finished episode, with the same
@@ -124,14 +125,15 @@ def pretrain_agent(
         log.info("pre-training fleet agent %d, episode %d: return %.2f", agent, r["episode"], r["return"])
         if partial is not None:
             save_state(partial, {"format": FORMAT, "config_hash": key, "trial": trial.snapshot(), "rows": rows})
-    return trial.samples()[agent], rows
+    policy = {k: v.detach().clone() for k, v in trial.policies[0].state_dict().items()}
+    return trial.samples()[agent], rows, policy
 
 
-def _load_entry(path: Path, key: str) -> list[Episode]:
+def _load_entry(path: Path, key: str) -> tuple[list[Episode], dict | None]:
     entry = read_checkpoint(path)
     if entry.get("key") != key:
         raise RunDirectoryError(f"pre-training cache entry {path} does not match its key: delete it")
-    return episodes_from_state(entry["episodes"])
+    return episodes_from_state(entry["episodes"]), entry.get("policy")
 
 
 def entry_name(env: str, agent: int, seed: int, key: str = "*") -> str:
@@ -140,8 +142,13 @@ def entry_name(env: str, agent: int, seed: int, key: str = "*") -> str:
     return f"pretrain-{env}-agent{agent}-seed{seed}-{key if key == '*' else key[:16]}.pt"
 
 
-def fleet_samples(cfg: DictConfig, fleet: FleetEnv, agents: list[int], cache_dir: Path) -> dict[int, list[Episode]]:
+def fleet_samples(
+    cfg: DictConfig, fleet: FleetEnv, agents: list[int], cache_dir: Path, policies: dict | None = None
+) -> dict[int, list[Episode]]:
     """The pre-trained samples of fleet ``agents``, from the cache or computed (and cached) now.
+
+    ``policies``: a dict to receive each agent's policy ``state_dict`` at the end of its
+    pre-training (``None`` for an entry cached without one), by agent.
 
     Entries that another run is computing are left to it while this run computes the rest; when
     only those are left, this run waits for them (and computes any whose run died).
@@ -151,6 +158,7 @@ def fleet_samples(cfg: DictConfig, fleet: FleetEnv, agents: list[int], cache_dir
         key = pretrain_key(cfg, fleet, a)
         entries[a] = key, Path(cache_dir) / entry_name(fleet.name, a, int(cfg.seed), key)
     out: dict[int, list[Episode]] = {}
+    found: dict[int, dict | None] = {}  # the policies the entries end with (None: an entry without one)
 
     def take(a: int, wait: bool) -> bool:
         """Load or compute agent ``a``'s entry under its lock; ``False`` if another run holds it."""
@@ -161,16 +169,16 @@ def fleet_samples(cfg: DictConfig, fleet: FleetEnv, agents: list[int], cache_dir
             if not taken:
                 return False
             if path.exists():
-                out[a] = _load_entry(path, key)
+                out[a], found[a] = _load_entry(path, key)
                 log.info("fleet agent %d: pre-trained samples from the cache (%s)", a, path)
                 return True
             log.info("fleet agent %d: pre-training (target-only PILCO, %d episodes)", a, cfg.pretrain.episodes)
             partial = path.with_suffix(".partial")  # the unfinished pre-training, per episode
-            episodes, rows = pretrain_agent(cfg, fleet, a, partial)
+            episodes, rows, policy = pretrain_agent(cfg, fleet, a, partial)
             state = {"key": key, "params": fleet.params[a], "episodes": episodes_to_state(episodes), "rows": rows}
-            save_state(path, state)
+            save_state(path, {**state, "policy": policy})
             partial.unlink(missing_ok=True)
-            out[a] = episodes
+            out[a], found[a] = episodes, policy
             return True
 
     while len(out) < len(agents):
@@ -178,4 +186,6 @@ def fleet_samples(cfg: DictConfig, fleet: FleetEnv, agents: list[int], cache_dir
         # every free entry is taken, and their pre-trainings run side by side (lockstep)
         if not any(lockstep_map(lambda a: take(a, wait=False), pending)):
             take(pending[0], wait=True)  # all held by other runs: wait for one
+    if policies is not None:
+        policies.update({a: found[a] for a in agents})
     return {a: out[a] for a in agents}
