@@ -1,0 +1,15 @@
+- +experiment=fleet
+- strategy=dependent
+- seed=0
+- trials=3
+- threads=1
+- progress=false
+- env=cartpole
+- fleet.size=4
+- fleet.arrival=newcomers
+- fleet.newcomers=1
+- fleet.experience=3
+- episodes=4
+- optim.iterations=50
+- optim.restarts=1
+- cache_dir=results/pilot/cache

@@ -1,0 +1,15 @@
+- +experiment=fleet
+- strategy=independent
+- seed=0
+- trials=3
+- threads=1
+- progress=false
+- fleet.size=4
+- fleet.spread=[2.5,0.5]
+- fleet.arrival=newcomers
+- fleet.newcomers=1
+- fleet.experience=5
+- episodes=4
+- optim.iterations=30
+- optim.restarts=1
+- cache_dir=results/pilot/cache

@@ -1,0 +1,14 @@
+- +experiment=fleet
+- strategy=independent
+- seed=0
+- trials=3
+- threads=1
+- progress=false
+- fleet.size=4
+- fleet.arrival=newcomers
+- fleet.newcomers=1
+- fleet.experience=3
+- episodes=4
+- optim.iterations=30
+- optim.restarts=1
+- cache_dir=results/pilot/cache
