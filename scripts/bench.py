@@ -599,7 +599,7 @@ def _profile_tables(trial, stats_before, stats_after, warmed: bool) -> list[str]
     lines += ["", "policy searches (side by side):"]
     lines += ["| policy | policies searched | restarts | rounds | line searches | rollouts | seconds |"]
     lines += ["|---|---|---|---|---|---|---|"]
-    for owner, r in zip(trial.owners, trial.search_reports, strict=True):
+    for owner, r in trial.search_reports.items():
         lines.append(
             f"| agent {owner} | {r.policies} | {r.restarts} | {r.rounds} | {r.iterations} | {r.evaluations} "
             f"| {r.seconds:.1f} |"

@@ -201,3 +201,54 @@ def test_the_experienced_members_go_on_from_the_policies_their_own_runs_ended_wi
         assert ended.keys() == policies[agent].keys()
         assert all(torch.equal(ended[k], policies[agent][k]) for k in ended)
     assert not all(torch.equal(policies[0][k], policies[1][k]) for k in policies[0])  # the newcomer's is fresh
+
+
+def test_areas_of_runs_with_and_without_arrivals_together():
+    """A root holding a ``together`` run (no ``arrived``/``experienced`` columns) beside an arrivals
+    run: the first counts every member from episode 1, the second each member after it joined."""
+    from fleet_rl.reports.fleet_report import area_under_curve, newcomers
+
+    plain = pd.DataFrame(
+        [
+            {"strategy": "independent", "seed": 0, "agent": a, "episode": e, "return": 1.0}
+            for a in (0, 1)
+            for e in range(3)
+        ]
+    )
+    staggered = pd.DataFrame(
+        [
+            {
+                "strategy": "dependent",
+                "seed": 0,
+                "agent": a,
+                "episode": e,
+                "return": 1.0,
+                "arrived": a,
+                "experienced": False,
+            }
+            for a in (0, 1)
+            for e in range(a, 3)
+        ]
+    )
+    auc = area_under_curve(pd.concat([plain, staggered], ignore_index=True)).set_index(["strategy", "agent"])["auc"]
+    assert auc.to_dict() == {
+        ("dependent", 0): 2.0,
+        ("dependent", 1): 1.0,
+        ("independent", 0): 2.0,
+        ("independent", 1): 2.0,
+    }
+    assert newcomers(pd.concat([plain, staggered], ignore_index=True)) == [0, 1]
+
+
+def test_a_full_disk_under_a_driver_is_one_line(tmp_path, capsys):
+    from fleet_rl.drivers.jobs import run_command
+    from fleet_rl.errors import WriteError
+
+    def full():
+        raise WriteError(f"cannot write {tmp_path / 'fleet_runs.json'}: no space left on device; ...")
+
+    with pytest.raises(SystemExit) as stop:
+        run_command("fleet-rl fleet", full)
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("fleet-rl fleet: error: cannot write")

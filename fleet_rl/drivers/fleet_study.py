@@ -66,6 +66,7 @@ def run_fleet(
             "threads=1",
             "progress=false",
             f"hydra.run.dir={out / 'runs' / s}",
+            f"cache_dir={out / 'cache'}",  # newcomers' experienced members, shared by the strategies
             *(overrides or []),
         ]
         for s in strategies

@@ -19,7 +19,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from fleet_rl._files import atomic_write_text
-from fleet_rl.errors import RunDirectoryError, RunFailedError
+from fleet_rl.errors import FleetRLError, RunFailedError
 from fleet_rl.experiments.compose import check_command
 
 __all__ = ["job_command", "check_jobs", "run_commands", "run_command", "timed_record"]
@@ -120,7 +120,7 @@ def run_command(prog: str, call: Callable[[], Path]) -> None:
     signal.signal(signal.SIGTERM, _interrupt)  # a terminated command stops its runs too
     try:
         report = call()
-    except (ValueError, RunDirectoryError, RuntimeError) as err:
+    except (ValueError, FleetRLError, RuntimeError) as err:  # a full disk (WriteError) too
         print(f"{prog}: error: {err}", file=sys.stderr)
         sys.exit(1 if isinstance(err, RuntimeError) else 2)
     except KeyboardInterrupt:

@@ -41,7 +41,9 @@ def load_samples(run_dir: str | Path) -> list[dict]:
         ``seed``,
         ``mass_b`` (the swept pole mass of a ``correlation_sweep`` trial, else ``None``) and
         ``episodes``, the learners' episodes by agent, episode 0 the random one:
-        ``{agent: [Episode(states [H + 1, S], actions [H, U], rewards [H]), ...]}``. Trials whose
+        ``{agent: [Episode(states [H + 1, S], actions [H, U], rewards [H]), ...]}``. A fleet member that joined
+        with experience (``fleet.arrival=newcomers``) has its own earlier episodes first, its
+        random one among them. Trials whose
         checkpoint holds no samples are left out.
 
     Raises:

@@ -181,7 +181,7 @@ class Trial:
         # every model's hyperparameters after its latest fit, by model name: its next fit starts there
         self.fit_states: dict[str, dict[str, torch.Tensor]] = {}
         self.fit_reports: list[dict] = []  # this episode's fits: name, role and FitReport
-        self.search_reports: list[SearchReport] = []  # this episode's policy searches
+        self.search_reports: dict[int, SearchReport] = {}  # this episode's policy searches, by owner
         self.timings: dict[str, float] = {}  # this episode's wall seconds (step)
 
     # ------------------------------------------------------------------ state
@@ -266,7 +266,7 @@ class Trial:
         coupling = Coupling(s.model.coupling)
         agents = candidate_agents(s.data, owner, self._available())
         fit_seconds, chosen, chosen_corr, gain = 0.0, None, None, None
-        if s.data == DataSharing.most_similar:
+        if s.data == DataSharing.most_similar and len(agents) > 1:
             # a dependent GP over everyone finds the most correlated agent; then share with it only
             _, corr_all, dt = self._fit(agents, Coupling.dependent, cache, matrices, "select")
             fit_seconds += dt
@@ -343,7 +343,7 @@ class Trial:
         jobs += [(self.owners[i], copies[i], alone[i]) for i in pairs]
         searched = lockstep_map(lambda job: self._search(*job), jobs)  # the searches side by side
         plans: list[_Plan | None] = list(models)
-        for i, plan in zip(active, searched, strict=False):
+        for i, plan in zip(active, searched[: len(active)], strict=True):
             plans[i] = plan
 
         def choose(i: int) -> _Plan:  # alone[i] was searched in place
@@ -429,18 +429,19 @@ class Trial:
         """Run episode ``next_episode`` for every learner; return its ``(rows, correlation matrices)``.
 
         :attr:`timings` then holds the episode's wall seconds (``fits``, ``searches``, ``episode``),
-        :attr:`search_reports` every policy's :class:`~fleet_rl.pilco.search.SearchReport`.
+        :attr:`search_reports` the :class:`~fleet_rl.pilco.search.SearchReport` of every policy
+        searched, by the agent that owns it.
         """
         s, k = self.setup, self.next_episode
         plans: list[_Plan | None] = [None] * len(self.policies)
         matrices: list[dict] = []
         t0 = time.perf_counter()
-        self.search_reports = []
+        self.search_reports = {}
         if any(s.acts(o, k) == "policy" for o in self.owners):
             models, cache, matrices = self.fit()
             t1 = time.perf_counter()
             plans = self._searches(models, cache, matrices)
-            self.search_reports = [p.search for p in plans if p is not None]
+            self.search_reports = {o: p.search for o, p in zip(self.owners, plans, strict=True) if p is not None}
         else:
             t1 = t0
         t2 = time.perf_counter()

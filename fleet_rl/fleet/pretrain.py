@@ -42,7 +42,7 @@ __all__ = ["PRETRAIN_VERSION", "entry_name", "pretrain_key", "pretrain_agent", "
 
 log = logging.getLogger(__name__)
 
-PRETRAIN_VERSION = 2  # bump when the pre-training procedure changes, to invalidate old cache entries
+PRETRAIN_VERSION = 3  # bump when the pre-training procedure changes, to invalidate old cache entries
 
 
 def _container(node) -> dict:

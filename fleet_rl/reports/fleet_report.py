@@ -138,7 +138,7 @@ def area_under_curve(df: pd.DataFrame, last: int | None = None) -> pd.DataFrame:
     """Each trial's and member's total return over its learned episodes up to episode ``last``
     (default: all of them), those after the episode at which it joined (``arrived``, 0 without
     arrivals): ``[strategy, seed, agent, auc]``."""
-    arrived = df["arrived"] if "arrived" in df else 0
+    arrived = df["arrived"].fillna(0) if "arrived" in df else 0  # runs without arrivals: all at 0
     last = df["episode"].max() if last is None else last
     learned = df[(df["episode"] > arrived) & (df["episode"] <= last)]
     return learned.groupby(["strategy", "seed", "agent"])["return"].sum().rename("auc").reset_index()
@@ -149,7 +149,8 @@ def newcomers(df: pd.DataFrame) -> list[int]:
     those that joined without experience."""
     if "experienced" not in df:
         return sorted(int(a) for a in df["agent"].unique())
-    return sorted(int(a) for a in df.loc[~df["experienced"].astype(bool), "agent"].unique())
+    experienced = df["experienced"].fillna(False).astype(bool)  # runs without arrivals: none
+    return sorted(int(a) for a in df.loc[~experienced, "agent"].unique())
 
 
 def _summary(values: pd.Series) -> dict:
@@ -182,7 +183,7 @@ def _fleet_pair(df: pd.DataFrame, a: str, b: str):
 
 def _arrival_text(df: pd.DataFrame) -> str:
     """How the members joined, from the rows' ``arrived`` and ``experienced`` columns."""
-    if "experienced" in df and df["experienced"].astype(bool).any():
+    if "experienced" in df and df["experienced"].fillna(False).astype(bool).any():
         new = newcomers(df)
         return f"newcomers {', '.join(map(str, new))} joining experienced members (the areas are the newcomers')"
     if "arrived" in df and (df["arrived"] > 0).any():
@@ -315,7 +316,7 @@ def _unfinished(df: pd.DataFrame, last: int, final: int) -> str | None:
     )
 
 
-def _plot_returns(table: pd.DataFrame, path: Path, size: int) -> Path:
+def _plot_returns(table: pd.DataFrame, path: Path, title: str) -> Path:
     fig = Figure(figsize=(6.5, 4.0))
     ax = fig.add_subplot()
     for strategy in [s for s in STRATEGIES if s in set(table["strategy"])]:
@@ -325,7 +326,7 @@ def _plot_returns(table: pd.DataFrame, path: Path, size: int) -> Path:
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("episode (0 = random)")
     ax.set_ylabel("fleet-mean return (mean over members)")
-    ax.set_title(f"Pendulum fleet of {size} members learning at once (95% CI over trials)")
+    ax.set_title(f"{title} (95% CI over trials)", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend()
     return save_figure(fig, path)
@@ -360,17 +361,18 @@ def fleet_report(root: str | Path, out: str | Path | None = None, bench_csv: str
     out = Path(out or root)
     out.mkdir(parents=True, exist_ok=True)
     df, matrices, members = load_fleet_runs(root)
-    df.to_csv(out / "fleet_episodes.csv", index=False)
-    fleet_mean = df.groupby(["strategy", "seed", "episode"])["return"].mean().rename("fleet_mean").reset_index()
+    atomic_write_text(out / "fleet_episodes.csv", df.to_csv(index=False))
+    measured = df[df["agent"].isin(newcomers(df))]  # the members the areas measure
+    fleet_mean = measured.groupby(["strategy", "seed", "episode"])["return"].mean().rename("fleet_mean").reset_index()
     g = fleet_mean.groupby(["strategy", "episode"])["fleet_mean"]
     table = pd.DataFrame({"n": g.size(), "mean": g.mean(), "ci95": g.agg(ci95)}).reset_index()
-    table.to_csv(out / "fleet_returns.csv", index=False)
+    atomic_write_text(out / "fleet_returns.csv", table.to_csv(index=False))
     last, final = common_episode(df), max(int(df["episode"].max()), _planned_episodes(root))
     auc = area_under_curve(df, last)
     per_member = auc.groupby(["strategy", "agent"])["auc"].apply(lambda v: pd.Series(_summary(v))).unstack()
-    per_member.reset_index().to_csv(out / "fleet_members.csv", index=False)
+    atomic_write_text(out / "fleet_members.csv", per_member.reset_index().to_csv(index=False))
     size = int(df["agent"].max()) + 1
-    _plot_returns(table, out / "fleet_returns.png", size)
+    _plot_returns(table, out / "fleet_returns.png", f"{df['env'].iloc[0]} fleet of {size}, {_arrival_text(df)}")
     _plot_correlation(matrices, out / "fleet_correlation.png")
 
     fleet_auc = _fleet_mean(auc, df)

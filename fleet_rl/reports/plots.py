@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import io
 import math
 from pathlib import Path
 
@@ -18,6 +19,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
+from fleet_rl._files import atomic_write_bytes
 from fleet_rl.errors import RunDirectoryError
 from fleet_rl.experiments.results import (
     CORRELATION_COLUMNS,
@@ -132,7 +134,9 @@ def compare_sweeps(a: pd.DataFrame, b: pd.DataFrame, experiment: str, agent: int
 def save_figure(fig: Figure, path: Path) -> Path:
     """Draw ``fig`` to ``path`` (120 dpi, tight) and return ``path``."""
     FigureCanvasAgg(fig)
-    fig.savefig(path, dpi=120, bbox_inches="tight")
+    buf = io.BytesIO()
+    fig.savefig(buf, format=Path(path).suffix.lstrip(".") or "png", dpi=120, bbox_inches="tight")
+    atomic_write_bytes(path, buf.getvalue())
     return path
 
 
