@@ -40,7 +40,7 @@ from fleet_rl.fleet.sharing import (
     most_similar,
     top_partners,
 )
-from fleet_rl.fleet.state import episodes_from_state, episodes_to_state, rng_state, set_rng_state
+from fleet_rl.fleet.state import episodes_from_state, episodes_to_state, module_state, rng_state, set_rng_state
 from fleet_rl.models.dependent_gp import Coupling
 from fleet_rl.models.moments import MomentMatchingError
 from fleet_rl.pilco.episodes import Episode, run_episode, transitions
@@ -189,7 +189,7 @@ class Trial:
         return {
             "next_episode": self.next_episode,
             "data": {a: episodes_to_state(eps) for a, eps in self.data.items()},
-            "policies": [{k: v.detach().clone() for k, v in p.state_dict().items()} for p in self.policies],
+            "policies": [module_state(p) for p in self.policies],
             "rng": rng_state(self.rng, self.gen),
             "models": self.model_record,
             "fit_states": {k: dict(v) for k, v in self.fit_states.items()},

@@ -31,6 +31,7 @@ from fleet_rl.fleet.state import (
     episodes_from_state,
     episodes_to_state,
     load_state,
+    module_state,
     read_checkpoint,
     save_state,
     stable_hash,
@@ -125,8 +126,7 @@ def pretrain_agent(
         log.info("pre-training fleet agent %d, episode %d: return %.2f", agent, r["episode"], r["return"])
         if partial is not None:
             save_state(partial, {"format": FORMAT, "config_hash": key, "trial": trial.snapshot(), "rows": rows})
-    policy = {k: v.detach().clone() for k, v in trial.policies[0].state_dict().items()}
-    return trial.samples()[agent], rows, policy
+    return trial.samples()[agent], rows, module_state(trial.policies[0])
 
 
 def _load_entry(path: Path, key: str) -> tuple[list[Episode], dict | None]:

@@ -33,6 +33,7 @@ __all__ = [
     "episodes_from_state",
     "rng_state",
     "set_rng_state",
+    "module_state",
 ]
 
 FORMAT = 3  # layout version of the checkpoint: a file of another version stops the run with one line
@@ -118,3 +119,8 @@ def rng_state(rng: np.random.Generator, gen: torch.Generator) -> dict:
 def set_rng_state(state: dict, rng: np.random.Generator, gen: torch.Generator) -> None:
     rng.bit_generator.state = state["numpy"]
     gen.set_state(state["torch"])
+
+
+def module_state(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+    """``module``'s ``state_dict`` as detached copies (a policy's, for a checkpoint or cache entry)."""
+    return {k: v.detach().clone() for k, v in module.state_dict().items()}

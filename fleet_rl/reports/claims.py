@@ -28,24 +28,18 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 from scipy import stats
 
 from fleet_rl.experiments.checkpoint import CHECKPOINT, load_samples
 from fleet_rl.experiments.results import CORRELATIONS_CSV, EPISODES_CSV, STATUS_JSON, read_episodes
 from fleet_rl.reports.plots import totals
-from fleet_rl.reports.stats import ALPHA, ci95, format_mean_ci, format_p, paired, verdict, wilson
+from fleet_rl.reports.stats import ALPHA, format_p, format_values, paired, verdict, wilson
 
 __all__ = ["ALPHA", "HIGH_CORRELATION", "PAPER_DETECTION", "claims_report", "run_provenance"]
 
 HIGH_CORRELATION = 0.9  # "stays high": every mass's mean C[0, 1] at least this
 PAPER_DETECTION = 0.79  # the paper's share of episodes in which the most similar agent was chosen
-
-
-def _mean_ci(values) -> str:
-    v = np.asarray(values, dtype=float)
-    return format_mean_ci(v.mean(), ci95(v))
 
 
 def _claim1(df: pd.DataFrame, held: dict[str, str]) -> list[str]:
@@ -60,10 +54,10 @@ def _claim1(df: pd.DataFrame, held: dict[str, str]) -> list[str]:
     gap = (at_last["dependent_gp"] - at_last["naive"]).dropna()
     ours = (
         f"total return, learned episodes 1–{last} (mean ± 95% CI, {dn.n} trials): upper bound "
-        f"{_mean_ci(t['upper_bound'].dropna())}, dependent GPs {_mean_ci(dn.a)}, naive {_mean_ci(dn.b)}; "
+        f"{format_values(t['upper_bound'])}, dependent GPs {format_values(dn.a)}, naive {format_values(dn.b)}; "
         f"dependent > naive in {dn.higher} of {dn.n} trials (paired p = {format_p(dn.p)}); upper bound > "
         f"dependent in {ud.higher} of {ud.n} (p = {format_p(ud.p)}); dependent − naive at episode {last}: "
-        f"{_mean_ci(gap)}"
+        f"{format_values(gap)}"
     )
     if held:
         ours += "; swung up and held at episode " + f"{last}: " + ", ".join(f"{e} {h}" for e, h in held.items())
@@ -111,7 +105,7 @@ def _claim4(df: pd.DataFrame) -> list[str]:
     last = int(df["episode"].max())
     ours = (
         f"total return, learned episodes 1–{last} (mean ± 95% CI, {mt.n} trials): most similar "
-        f"{_mean_ci(mt.a)}, target-only {_mean_ci(mt.b)}, all agents {_mean_ci(am.a)}; most similar > "
+        f"{format_values(mt.a)}, target-only {format_values(mt.b)}, all agents {format_values(am.a)}; most similar > "
         f"target-only in {mt.higher} of {mt.n} trials (paired p = {format_p(mt.p)}); all agents below most "
         f"similar in {am.n - am.higher} (p = {format_p(am.p)}), below target-only in {at.n - at.higher} "
         f"(p = {format_p(at.p)})"

@@ -54,7 +54,7 @@ from fleet_rl._files import atomic_write_text
 from fleet_rl.errors import RunDirectoryError
 from fleet_rl.experiments.results import MATRICES_JSON, MEMBERS_CSV, STATUS_JSON
 from fleet_rl.reports.plots import save_figure
-from fleet_rl.reports.stats import ALPHA, ci95, format_mean_ci, format_p, holm, paired, verdict
+from fleet_rl.reports.stats import ALPHA, ci95, format_p, format_values, holm, paired, verdict
 
 __all__ = [
     "STRATEGIES",
@@ -209,8 +209,8 @@ def _claim_sharing(df: pd.DataFrame, final: int) -> str:
         return f"| {rule} | {why_not} | not measured |"
     ours = (
         f"fleet-mean area over learned episodes 1–{last} ({r.n} trials): "
-        f"dependent {format_mean_ci(dep.mean(), ci95(dep))}, "
-        f"independent {format_mean_ci(ind.mean(), ci95(ind))}; difference {r.mean_diff:.2f} "
+        f"dependent {format_values(dep)}, "
+        f"independent {format_values(ind)}; difference {r.mean_diff:.2f} "
         f"(paired p = {format_p(r.p)}; detectable at 80% power: {_detectable(r)})"
     )
     return f"| {rule} | {ours} | {verdict(r.greater, last < final)} |"
@@ -259,8 +259,8 @@ def _against_independent(df: pd.DataFrame) -> list[str]:
             lines.append(f"| {strategy} | {why_not} | | | | | |")
             continue
         lines.append(
-            f"| {strategy} | 1–{last} | {r.n} | {format_mean_ci(ours.mean(), ci95(ours))} "
-            f"| {format_mean_ci(ind.mean(), ci95(ind))} "
+            f"| {strategy} | 1–{last} | {r.n} | {format_values(ours)} "
+            f"| {format_values(ind)} "
             f"| {r.mean_diff:+.2f} ({format_p(r.p)}) | {_detectable(r)} |"
         )
     return lines
@@ -377,11 +377,7 @@ def fleet_report(root: str | Path, out: str | Path | None = None, bench_csv: str
 
     fleet_auc = _fleet_mean(auc, df)
     bench = pd.read_csv(bench_csv) if bench_csv is not None and Path(bench_csv).exists() else None
-    area = ", ".join(
-        f"{s} {format_mean_ci(fleet_auc[s].dropna().mean(), ci95(fleet_auc[s].dropna()))}"
-        for s in STRATEGIES
-        if s in fleet_auc
-    )
+    area = ", ".join(f"{s} {format_values(fleet_auc[s])}" for s in STRATEGIES if s in fleet_auc)
     unfinished = _unfinished(df, last, final)
     lines = [
         f"# The fleet experiment: {size} {df['env'].iloc[0]} members, {_arrival_text(df)}",

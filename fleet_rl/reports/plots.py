@@ -29,7 +29,7 @@ from fleet_rl.experiments.results import (
     SELECTION_CSV,
     read_table,
 )
-from fleet_rl.reports.stats import ci95, format_mean_ci, paired
+from fleet_rl.reports.stats import ci95, format_mean_ci, format_values, paired
 
 __all__ = [
     "LABELS",
@@ -209,7 +209,7 @@ def summary(results: str | Path) -> str:
         wide.insert(0, "trials", t.groupby("experiment")["n"].min())
         lines.append(wide.to_string())
         tot = totals(df)
-        cells = {e: format_mean_ci(tot[e].mean(), ci95(tot[e].dropna()), sep="±") for e in wide.index if e in tot}
+        cells = {e: format_values(tot[e], sep="±") for e in wide.index if e in tot}
         lines.append("total return over the learned episodes: " + ", ".join(f"{e} {c}" for e, c in cells.items()))
         pairs = paired_comparisons(df, list(wide.index))
         if len(pairs):

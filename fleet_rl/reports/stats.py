@@ -33,6 +33,7 @@ __all__ = [
     "detectable_difference",
     "format_p",
     "format_mean_ci",
+    "format_values",
     "verdict",
 ]
 
@@ -201,6 +202,13 @@ def format_p(p: float) -> str:
 def format_mean_ci(mean: float, half_width: float, sep: str = " ± ") -> str:
     """``"mean ± half_width"`` with 2 decimals, ``n/a`` for a missing half width (one trial)."""
     return f"{mean:.2f}{sep}" + ("n/a" if math.isnan(half_width) else f"{half_width:.2f}")
+
+
+def format_values(values, sep: str = " ± ") -> str:
+    """:func:`format_mean_ci` of the mean of ``values`` and its :func:`ci95`, NaNs left out."""
+    v = np.asarray(values, dtype=float)
+    v = v[~np.isnan(v)]
+    return format_mean_ci(float(v.mean()) if len(v) else math.nan, ci95(v), sep)
 
 
 def verdict(parts: list[bool] | bool | None, so_far: bool = False) -> str:
