@@ -10,7 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pytest
 
+from fleet_rl.errors import RunDirectoryError
 from fleet_rl.experiments.provenance import machine
 from fleet_rl.experiments.results import EPISODE_COLUMNS
 from fleet_rl.reports.claims import claims_report
@@ -134,9 +136,9 @@ def test_an_unfinished_run_of_another_code_version_stops_the_command_before_any_
     assert not (out / "logs").exists() and sorted(p.name for p in run.iterdir()) == ["status.json"]
 
 
-def _frame(experiment: str, env: str, totals: list[float], shared: str | None = None) -> pd.DataFrame:
+def _frame(experiment: str, env: str, totals: list[float], shared: str | None = None, first: int = 0) -> pd.DataFrame:
     rows = []
-    for seed, total in enumerate(totals):
+    for seed, total in enumerate(totals, start=first):
         for episode in range(3):
             ret = 0.0 if episode == 0 else total / 2
             rows.append(
@@ -208,6 +210,73 @@ def test_a_split_experiment_runs_consecutive_blocks_of_the_seeds():
     ]
     assert _runs("correlation_sweep", 1) == [("correlation_sweep", 0, 1)]
     assert _runs("naive", 10) == [("naive", 0, 10)]
+
+
+def _figure3_runs(root: Path, first: int, diffs, rng) -> None:
+    """Figure 3's collected ``cartpole.csv`` and one finished run below ``root``: seeds ``first ...``,
+    most similar ahead of target-only by ``diffs`` (one per trial), all agents far behind."""
+    (root / "runs" / "most_similar").mkdir(parents=True)
+    (root / "runs" / "most_similar" / "episodes.csv").write_text("experiment\n")
+    (root / "runs" / "most_similar" / "status.json").write_text(
+        json.dumps({"finished": True, "config_hash": "cd" * 32, "code_versions": ["c0ffee"]})
+    )
+    base = 20 + rng.normal(0, 1, len(diffs))
+    _write(
+        root,
+        [
+            _frame("target_only", "cartpole", base, first=first),
+            _frame("most_similar", "cartpole", base + np.asarray(diffs), shared="1", first=first),
+            _frame("all_agents", "cartpole", base - 15, first=first),
+        ],
+        "cartpole.csv",
+    )
+
+
+def test_claim_4_is_judged_again_on_the_further_seeds_with_its_detectable_difference(tmp_path):
+    """A small lead that 10 trials cannot separate from noise, but 30 can: two verdicts, each with
+    the difference its own trials detect at 80% power; the further runs join the provenance."""
+    rng = np.random.default_rng(1)
+    lead = lambda k: 1.0 + rng.normal(0, 1.5, k)  # noqa: E731
+    out, more = tmp_path / "reproduction", tmp_path / "figure3_seeds_10-29"
+    _figure3_runs(out, 0, lead(10), rng)
+    _figure3_runs(more, 10, lead(20), rng)
+    text = claims_report(out, out / "runs", more=[more])
+    rows = [line for line in text.splitlines() if line.startswith("| (4)")]
+    assert len(rows) == 2, rows
+    assert "(mean ± 95% CI, 10 trials)" in rows[0] and "on all 30 trials" in rows[1]
+    assert "(mean ± 95% CI, 30 trials)" in rows[1]
+    detect = [float(r.split("at 80% power: ")[1].split(")")[0]) for r in rows]
+    assert detect[1] < detect[0]  # more trials detect a smaller difference
+    assert rows[1].endswith("**holds** |"), rows[1]
+    assert "`figure3_seeds_10-29/most_similar`" in text and "Produced by one code version: `c0ffee`" in text
+    assert "Further trials of Figure 3 in `figure3_seeds_10-29`: no record of how it ran." in text
+
+
+def test_further_seeds_that_repeat_the_reproductions_are_refused(tmp_path):
+
+    rng = np.random.default_rng(2)
+    out, more = tmp_path / "reproduction", tmp_path / "more"
+    _figure3_runs(out, 0, np.ones(10), rng)
+    _figure3_runs(more, 5, np.ones(10), rng)
+    with pytest.raises(RunDirectoryError, match="repeat .* seed 5: each directory must hold other seeds"):
+        claims_report(out, out / "runs", more=[more])
+    (more / "cartpole.csv").unlink()
+    with pytest.raises(RunDirectoryError, match="holds no cartpole.csv"):
+        claims_report(out, out / "runs", more=[more])
+
+
+def test_a_seed_override_starts_every_run_there():
+    """``seed=K`` shifts the seeds of every run (the split blocks' too) instead of repeating K."""
+    from fleet_rl.drivers.reproduce import _first_seed, _runs
+
+    assert _runs("correlation_sweep", 10, 10) == [
+        ("correlation_sweep/seeds_10-14", 10, 5),
+        ("correlation_sweep/seeds_15-19", 15, 5),
+    ]
+    assert _runs("most_similar", 20, 10) == [("most_similar", 10, 20)]
+    assert _first_seed("seed=10") == 10
+    with pytest.raises(ValueError, match="non-negative integer"):
+        _first_seed("seed=-1")
 
 
 def test_the_record_gives_each_figure_its_wall_time_its_state_and_its_note(tmp_path):

@@ -20,6 +20,11 @@ meant to come from one code version, and ``claims.md`` says whether it does.
 ``--report`` runs nothing: it collects the runs that have finished, draws their figures and writes
 ``claims.md`` for them (the rest reported as not run), e.g. while a long reproduction goes on.
 
+Further seeds: ``seed=K`` starts every experiment's seeds at ``K`` (seeds ``K ... K + trials -
+1``). So ``fleet-rl reproduce --figure "Figure 3" --trials 20 --out DIR seed=10`` runs seeds 10-29
+of Figure 3 beside a reproduction's seeds 0-9, and ``--more-seeds DIR`` (with a reproduction's run
+or with ``--report``) makes its ``claims.md`` judge claim 4 a second time, on all the trials.
+
 ``--quick`` is a first check that finishes in minutes: 2 trials, 3 learned episodes, 20 search
 iterations without restarts, 3 pre-training episodes per fleet agent and three masses in Figure 2,
 written to ``outputs/reproduce_quick``. Its numbers say nothing about the paper's claims.
@@ -88,13 +93,14 @@ _CSVS = ("pendulum.csv", "cartpole.csv", CORRELATIONS_CSV, SELECTION_CSV)
 _FIGURES = (*(name for name, _, _ in PLOT_FIGURES.values()), "figure2_correlations.png")
 
 
-def _runs(name: str, trials: int) -> list[tuple[str, int, int]]:
-    """``(run key, first seed, trials)`` of experiment ``name``'s runs (see :data:`SPLIT`)."""
+def _runs(name: str, trials: int, first: int = 0) -> list[tuple[str, int, int]]:
+    """``(run key, first seed, trials)`` of experiment ``name``'s runs over seeds ``first ...
+    first + trials - 1`` (see :data:`SPLIT`)."""
     blocks = min(SPLIT.get(name, 1), trials)
     sizes = [trials // blocks + (b < trials % blocks) for b in range(blocks)]
     if blocks == 1:
-        return [(name, 0, trials)]
-    firsts = [sum(sizes[:b]) for b in range(blocks)]
+        return [(name, first, trials)]
+    firsts = [first + sum(sizes[:b]) for b in range(blocks)]
     return [(f"{name}/seeds_{f}-{f + k - 1}", f, k) for f, k in zip(firsts, sizes, strict=True)]
 
 
@@ -109,6 +115,14 @@ def _overrides(key: str, name: str, out: Path, seed: int, trials: int, overrides
         f"cache_dir={out / 'cache'}",
         *overrides,
     ]
+
+
+def _first_seed(override: str) -> int:
+    """The ``K`` of a ``seed=K`` override: the first seed of every run."""
+    value = override.split("=", 1)[1]
+    if not value.isdigit():
+        raise ValueError(f"{override}: the first seed must be a non-negative integer")
+    return int(value)
 
 
 def _load_record(path: Path, command: str, jobs: int) -> dict:
@@ -127,12 +141,14 @@ def reproduce(
     figures: list[str] | None = None,
     command: str = "fleet-rl reproduce",
     mixed_versions: bool = False,
+    more: list[str | Path] | None = None,
 ) -> Path:
     """Run (or continue) the reproduction into ``out``; return the path of ``claims.md``.
 
     Args:
         out: the output directory (runs, cache, collected CSVs, figures, record, claims).
-        trials: seeds 0 ... trials - 1 of every experiment, in lockstep.
+        trials: seeds 0 ... trials - 1 of every experiment, in lockstep (a ``seed=K`` override
+            starts them at ``K``).
         jobs: experiments of a figure run at the same time (one thread each).
         overrides: Hydra overrides for every run.
         per_experiment: more overrides by experiment name.
@@ -140,6 +156,8 @@ def reproduce(
         command: the command line, for the record.
         mixed_versions: continue runs that another code version started (``claims.md`` then
             lists every version); by default that stops the command before anything runs.
+        more: output directories of further Figure 3 trials, for claim 4 on every trial
+            (:func:`report`).
 
     Raises:
         ValueError: a bad argument (before anything runs).
@@ -161,12 +179,16 @@ def reproduce(
     out = Path(out).resolve()
     if out.exists() and not out.is_dir():
         raise RunDirectoryError(f"{out} is a file, not an output directory")
+    overrides = list(overrides or [])
+    seeds = [o for o in overrides if o.split("=", 1)[0] == "seed"]
+    overrides = [o for o in overrides if o not in seeds]
+    first = _first_seed(seeds[-1]) if seeds else 0
     jobs_of, keys = {}, {}
     for fig in figures:
         keys[fig] = []
         for name in FIGURES[fig]:
-            extra = [*(overrides or []), *per_experiment.get(name, [])]
-            for key, seed, k in _runs(name, trials):
+            extra = [*overrides, *per_experiment.get(name, [])]
+            for key, seed, k in _runs(name, trials, first):
                 jobs_of[key] = _overrides(key, name, out, seed, k, extra)
                 keys[fig].append(key)
     commands = check_jobs(jobs_of)  # a bad override stops it before anything is written
@@ -187,7 +209,7 @@ def reproduce(
                 continue
             with timed_record(entry, record, record_path) as tick:
                 run_commands(keys[fig], commands, out / "logs", jobs, bar, on_tick=tick)
-    return report(out, record)
+    return report(out, record, more=more)
 
 
 def _check_versions(runs: list[Path]) -> None:
@@ -214,7 +236,9 @@ def _remove_stale(out: Path, names: set[str], written: set[str]) -> None:
         (out / name).unlink(missing_ok=True)
 
 
-def report(out: str | Path, record: dict | None = None, finished_only: bool = False) -> Path:
+def report(
+    out: str | Path, record: dict | None = None, finished_only: bool = False, more: list[str | Path] | None = None
+) -> Path:
     """Collect the runs below ``out/runs``, draw the figures and write ``out/claims.md``; return its path.
 
     Args:
@@ -222,6 +246,9 @@ def report(out: str | Path, record: dict | None = None, finished_only: bool = Fa
         record: its record (default: ``out/reproduction.json`` as it stands).
         finished_only: leave out the runs that have not finished (``reproduce.py --report``: the
             figures and claims of the part of a reproduction that has finished, while the rest runs).
+        more: output directories of further Figure 3 trials (``fleet-rl reproduce --figure
+            "Figure 3" seed=10 --trials 20 --out DIR``): their runs are collected into each
+            directory's own CSVs, and ``claims.md`` judges claim 4 also on all the trials together.
 
     Raises:
         RunDirectoryError: ``out`` holds no (finished) run.
@@ -231,11 +258,16 @@ def report(out: str | Path, record: dict | None = None, finished_only: bool = Fa
         raise RunDirectoryError(f"{out} holds no runs directory: run the reproduction first")
     if record is None and (out / RECORD_JSON).exists():
         record = json.loads((out / RECORD_JSON).read_text())
+    more = [Path(d).resolve() for d in more or []]
+    for d in more:
+        if not (d / "runs").is_dir():
+            raise RunDirectoryError(f"{d} holds no runs directory: it has no trials to add")
+        collect([d / "runs"], d, finished_only=finished_only)
     csvs = {p.name for p in collect([out / "runs"], out, finished_only=finished_only).values()}
     _remove_stale(out, set(_CSVS), csvs)  # before the figures, which read them
     _remove_stale(out, set(_FIGURES), {p.name for p in make_figures(out)})
     claims = out / CLAIMS_MD
-    atomic_write_text(claims, claims_report(out, out / "runs", record, finished_only=finished_only))
+    atomic_write_text(claims, claims_report(out, out / "runs", record, finished_only=finished_only, more=more))
     return claims
 
 
@@ -267,6 +299,14 @@ def main(argv: list[str] | None = None, prog: str = "fleet-rl reproduce") -> Non
         action="store_true",
         help="run nothing: collect the finished runs, draw their figures and write claims.md",
     )
+    parser.add_argument(
+        "--more-seeds",
+        action="append",
+        type=Path,
+        default=[],
+        metavar="DIR",
+        help="another reproduction's output with further seeds of Figure 3: claim 4 is judged on all trials too",
+    )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     trials = args.trials if args.trials is not None else (QUICK["trials"] if args.quick else 10)
@@ -286,10 +326,12 @@ def main(argv: list[str] | None = None, prog: str = "fleet-rl reproduce") -> Non
         ]
         if given:
             parser.exit(2, f"reproduce: error: --report runs nothing, so {', '.join(given)} cannot apply\n")
-        run_command("reproduce", lambda: report(out, finished_only=True))
+        run_command("reproduce", lambda: report(out, finished_only=True, more=args.more_seeds))
         return
     command = f"{prog} " + shlex.join(argv if argv is not None else sys.argv[1:])
     run_command(
         "reproduce",
-        lambda: reproduce(out, trials, args.jobs, overrides, per, args.figure, command.strip(), args.mixed_versions),
+        lambda: reproduce(
+            out, trials, args.jobs, overrides, per, args.figure, command.strip(), args.mixed_versions, args.more_seeds
+        ),
     )

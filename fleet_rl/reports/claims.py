@@ -31,13 +31,15 @@ from pathlib import Path
 import pandas as pd
 from scipy import stats
 
+from fleet_rl.errors import RunDirectoryError
 from fleet_rl.experiments.checkpoint import CHECKPOINT, load_samples
 from fleet_rl.experiments.results import CORRELATIONS_CSV, EPISODES_CSV, STATUS_JSON, read_episodes
 from fleet_rl.reports.plots import totals
-from fleet_rl.reports.stats import ALPHA, format_p, format_values, paired, verdict, wilson
+from fleet_rl.reports.stats import ALPHA, POWER, format_p, format_values, paired, verdict, wilson
 
 __all__ = ["ALPHA", "HIGH_CORRELATION", "PAPER_DETECTION", "claims_report", "run_provenance"]
 
+FIGURE3 = ("target_only", "most_similar", "all_agents")  # the experiments of claim 4
 HIGH_CORRELATION = 0.9  # "stays high": every mass's mean C[0, 1] at least this
 PAPER_DETECTION = 0.79  # the paper's share of episodes in which the most similar agent was chosen
 
@@ -95,8 +97,14 @@ def _claim3(df: pd.DataFrame) -> list[str]:
     return [f"{head} {ours} | {verdict([holds])} |"]
 
 
-def _claim4(df: pd.DataFrame) -> list[str]:
-    head = "| (4) Figure 3: dependent GPs (most similar agent) learn faster than target-only; all agents slowest |"
+def _claim4(df: pd.DataFrame, which: str = "") -> list[str]:
+    """Claim 4's row for the Figure 3 trials in ``df``; ``which`` names the trials in the row's head
+    (e.g. "on all 30 trials") where the report judges the claim more than once."""
+    head = (
+        "| (4) Figure 3: dependent GPs (most similar agent) learn faster than target-only; all agents slowest"
+        + (f", {which}" if which else "")
+        + " |"
+    )
     t = totals(df)
     if not all(e in t for e in ("target_only", "all_agents", "most_similar")):
         return [f"{head} not run | — |"]
@@ -106,7 +114,8 @@ def _claim4(df: pd.DataFrame) -> list[str]:
     ours = (
         f"total return, learned episodes 1–{last} (mean ± 95% CI, {mt.n} trials): most similar "
         f"{format_values(mt.a)}, target-only {format_values(mt.b)}, all agents {format_values(am.a)}; most similar > "
-        f"target-only in {mt.higher} of {mt.n} trials (paired p = {format_p(mt.p)}); all agents below most "
+        f"target-only in {mt.higher} of {mt.n} trials (paired p = {format_p(mt.p)}; the difference these "
+        f"trials detect at {POWER:.0%} power: {mt.detectable:.1f}); all agents below most "
         f"similar in {am.n - am.higher} (p = {format_p(am.p)}), below target-only in {at.n - at.higher} "
         f"(p = {format_p(at.p)})"
     )
@@ -159,8 +168,32 @@ def _figure_finished(experiments: list[str], prov: pd.DataFrame) -> bool:
     return True
 
 
+def _more_trials(cart: pd.DataFrame, more: list[Path]) -> pd.DataFrame:
+    """Figure 3's rows of ``cart`` and of every ``more`` directory's ``cartpole.csv`` (other seeds)."""
+    frames = [cart[cart["experiment"].isin(FIGURE3)]]
+    for d in more:
+        if not (d / "cartpole.csv").exists():
+            raise RunDirectoryError(f"{d} holds no cartpole.csv: it has no Figure 3 runs to add")
+        rows = read_episodes(d / "cartpole.csv")
+        frames.append(rows[rows["experiment"].isin(FIGURE3)])
+    df = pd.concat(frames, ignore_index=True)
+    key = ["experiment", "seed", "agent", "episode"]
+    dup = df.duplicated(key, keep=False)
+    if dup.any():
+        first = df[dup].iloc[0]
+        raise RunDirectoryError(
+            f"the added trials repeat {first['experiment']} seed {first['seed']}: "
+            "each directory must hold other seeds than the reproduction's"
+        )
+    return df
+
+
 def claims_report(
-    results: str | Path, runs_root: str | Path, record: dict | None = None, finished_only: bool = False
+    results: str | Path,
+    runs_root: str | Path,
+    record: dict | None = None,
+    finished_only: bool = False,
+    more: list[str | Path] | None = None,
 ) -> str:
     """The text of ``claims.md`` for the collected CSVs in ``results`` and the runs below ``runs_root``.
 
@@ -172,12 +205,24 @@ def claims_report(
             (e.g. time that ran but was not recorded) is printed under the table.
         finished_only: the CSVs were collected from the finished runs only (the report says that
             the unfinished ones are left out, not included).
+        more: directories of further Figure 3 trials (other seeds of the same experiments, each
+            with its collected ``cartpole.csv`` and its ``runs/``): claim 4 is then judged a second
+            time, on every trial, and their runs join the provenance.
+
+    Raises:
+        RunDirectoryError: a ``more`` directory without ``cartpole.csv``, or with seeds that the
+            reproduction's runs (or another's) also ran.
     """
     results, runs_root = Path(results), Path(runs_root)
+    more = [Path(d) for d in more or []]
     pend = read_episodes(results / "pendulum.csv") if (results / "pendulum.csv").exists() else None
     cart = read_episodes(results / "cartpole.csv") if (results / "cartpole.csv").exists() else None
     corr = pd.read_csv(results / CORRELATIONS_CSV) if (results / CORRELATIONS_CSV).exists() else None
     prov = run_provenance(runs_root)
+    for d in more:
+        extra = run_provenance(d / "runs")
+        extra["run"] = [f"{d.name}/{r}" for r in extra["run"]]
+        prov = pd.concat([prov, extra], ignore_index=True)
     versions = sorted({v for vs in prov["code_versions"] for v in vs.split("|")})
     lines = [
         "# The paper's claims against this reproduction",
@@ -207,13 +252,19 @@ def claims_report(
     lines += _claim2(corr)
     lines += _claim3(cart if cart is not None else empty)
     lines += _claim4(cart if cart is not None else empty)
+    if more:
+        all_trials = _more_trials(cart if cart is not None else empty, more)
+        count = all_trials[all_trials["agent"] == 0]["seed"].nunique()
+        lines += _claim4(all_trials, f"on all {count} trials")
     lines += [
         "",
         f"Rules (significance level {ALPHA}): (1) dependent > naive when the mean total is higher with a "
         "two-sided paired t-test p < 0.05, upper bound ≥ dependent when its mean total is not lower with "
         f"p < 0.05; (2) falls when the Spearman ρ is negative with p < 0.05, high when every mass's mean is "
         f"≥ {HIGH_CORRELATION}; (3) holds when the share is ≥ {PAPER_DETECTION:.0%} or its interval contains it; "
-        "(4) faster and slowest by paired t-tests with p < 0.05. **holds**: every part holds; "
+        "(4) faster and slowest by paired t-tests with p < 0.05, and the detectable difference is the true mean "
+        f"difference that a paired test over those trials finds with probability {POWER:.0%}, given the "
+        "differences' observed spread. **holds**: every part holds; "
         "**partly holds**: some do.",
     ]
     if record:
@@ -231,6 +282,11 @@ def claims_report(
         for name, r in record.get("figures", {}).items():
             if r.get("note"):
                 lines += ["", f"{name}: {r['note']}"]
+    for d in more:
+        extra = json.loads((d / "reproduction.json").read_text()) if (d / "reproduction.json").exists() else {}
+        seconds = sum(r["wall_seconds"] for r in extra.get("figures", {}).values())
+        ran = f"`{extra['command']}`, {seconds / 60:.1f} min" if extra else "no record of how it ran"
+        lines += ["", f"Further trials of Figure 3 in `{d.name}`: {ran}."]
     lines += ["", "## Runs", "", "| run | finished | config hash | code version(s) |", "|---|---|---|---|"]
     lines += [f"| `{r.run}` | {r.finished} | `{r.config_hash[:12]}` | `{r.code_versions}` |" for r in prov.itertuples()]
     lines.append("")
