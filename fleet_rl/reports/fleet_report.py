@@ -54,7 +54,7 @@ from fleet_rl._files import atomic_write_text
 from fleet_rl.errors import RunDirectoryError
 from fleet_rl.experiments.results import MATRICES_JSON, MEMBERS_CSV, STATUS_JSON
 from fleet_rl.reports.plots import save_figure
-from fleet_rl.reports.stats import ALPHA, ci95, format_p, format_values, holm, paired, verdict
+from fleet_rl.reports.stats import ALPHA, ci95, format_p, format_values, holm, mean_table, paired, verdict
 
 __all__ = [
     "STRATEGIES",
@@ -364,8 +364,7 @@ def fleet_report(root: str | Path, out: str | Path | None = None, bench_csv: str
     atomic_write_text(out / "fleet_episodes.csv", df.to_csv(index=False))
     measured = df[df["agent"].isin(newcomers(df))]  # the members the areas measure
     fleet_mean = measured.groupby(["strategy", "seed", "episode"])["return"].mean().rename("fleet_mean").reset_index()
-    g = fleet_mean.groupby(["strategy", "episode"])["fleet_mean"]
-    table = pd.DataFrame({"n": g.size(), "mean": g.mean(), "ci95": g.agg(ci95)}).reset_index()
+    table = mean_table(fleet_mean, ["strategy", "episode"], "fleet_mean")
     atomic_write_text(out / "fleet_returns.csv", table.to_csv(index=False))
     last, final = common_episode(df), max(int(df["episode"].max()), _planned_episodes(root))
     auc = area_under_curve(df, last)

@@ -29,7 +29,7 @@ from fleet_rl.experiments.results import (
     SELECTION_CSV,
     read_table,
 )
-from fleet_rl.reports.stats import ci95, format_mean_ci, format_values, paired
+from fleet_rl.reports.stats import format_mean_ci, format_values, mean_table, paired
 
 __all__ = [
     "LABELS",
@@ -60,9 +60,7 @@ FIGURES = {
 
 def returns_table(df: pd.DataFrame, agent: int = 0) -> pd.DataFrame:
     """Per experiment and episode: ``n`` trials, ``mean`` return and ``ci95`` half width of ``agent``."""
-    d = df[df["agent"] == agent]
-    g = d.groupby(["experiment", "episode"])["return"]
-    return pd.DataFrame({"n": g.size(), "mean": g.mean(), "ci95": g.agg(ci95)}).reset_index()
+    return mean_table(df[df["agent"] == agent], ["experiment", "episode"], "return")
 
 
 def totals(df: pd.DataFrame, agent: int = 0) -> pd.DataFrame:

@@ -27,6 +27,7 @@ __all__ = [
     "POWER",
     "Paired",
     "ci95",
+    "mean_table",
     "paired",
     "wilson",
     "holm",
@@ -52,6 +53,15 @@ def ci95(values) -> float:
     if n < 2:
         return math.nan
     return float(stats.t.ppf(0.975, n - 1) * v.std(ddof=1) / math.sqrt(n))
+
+
+def mean_table(df: pd.DataFrame, by: list[str], value: str) -> pd.DataFrame:
+    """Per group of ``by``: ``n`` values, their ``mean`` and the ``ci95`` half width of column ``value``.
+
+    Returns a frame with the columns ``[*by, "n", "mean", "ci95"]``, one row per group.
+    """
+    g = df.groupby(by)[value]
+    return pd.DataFrame({"n": g.size(), "mean": g.mean(), "ci95": g.agg(ci95)}).reset_index()
 
 
 @dataclass(frozen=True)
