@@ -12,11 +12,13 @@ import shutil
 import site
 import subprocess
 import sys
+from importlib import metadata
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+VERSION = metadata.version("fleet_rl")  # the installed wheel is built from this tree
 TINY = ["episodes=1", "horizon=5", "optim.iterations=2", "model.fit_iterations=3", "progress=false"]
 
 
@@ -76,7 +78,8 @@ def test_an_experiment_runs_from_the_installed_command(installed):
     run = installed[1] / "run"
     rows = list(csv.DictReader((run / "episodes.csv").open()))
     assert {r["episode"] for r in rows} == {"0", "1"}
-    assert json.loads((run / "status.json").read_text())["code_versions"] == ["unknown"]  # no checkout to name
+    # no checkout to name: the installed version
+    assert json.loads((run / "status.json").read_text())["code_versions"] == [f"fleet_rl {VERSION} (installed)"]
     bad = _run(installed, "fleet-rl", "+experiment=nope")
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "experiment/nope" in bad.stderr
 

@@ -35,16 +35,25 @@ def _git(*args: str) -> str | None:
     return out.stdout.strip()
 
 
+def _installed() -> str:
+    """The installed distribution's version, where there is no checkout to name."""
+    try:
+        return f"fleet_rl {metadata.version('fleet_rl')} (installed)"
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
 @functools.lru_cache(maxsize=1)
 def code_version() -> str:
     """The commit of the checkout that holds this package (40 hex digits), with ``+dirty`` appended
-    where a tracked or untracked file under :data:`CODE_PATHS` differs from it; ``"unknown"`` where
-    the package is not in a git checkout (e.g. installed from a wheel). Computed once per process."""
+    where a tracked or untracked file under :data:`CODE_PATHS` differs from it. Where the package is
+    not in a git checkout (e.g. installed from a wheel), its installed version, as
+    ``"fleet_rl 0.1.0 (installed)"``, or ``"unknown"`` without one. Computed once per process."""
     if not (_ROOT / "pyproject.toml").is_file() or not (_ROOT / "conf").is_dir():
-        return "unknown"  # an installed package: the directory above it is not its checkout
+        return _installed()  # an installed package: the directory above it is not its checkout
     commit = _git("rev-parse", "HEAD")
     if not commit:
-        return "unknown"
+        return _installed()
     changed = _git("status", "--porcelain", "--", *CODE_PATHS)
     return commit + ("+dirty" if changed else "")
 
