@@ -52,7 +52,8 @@ from omegaconf import OmegaConf
 from fleet_rl import conf
 from fleet_rl._files import atomic_write_text
 from fleet_rl.errors import RunDirectoryError
-from fleet_rl.experiments.results import MATRICES_JSON, MEMBERS_CSV, STATUS_JSON
+from fleet_rl.experiments.results import EPISODES_CSV, MATRICES_JSON, MEMBERS_CSV, STATUS_JSON
+from fleet_rl.reports.claims import run_provenance
 from fleet_rl.reports.plots import save_figure
 from fleet_rl.reports.stats import ALPHA, ci95, format_p, format_values, holm, mean_table, paired, verdict
 
@@ -103,15 +104,15 @@ def load_fleet_runs(root: str | Path) -> tuple[pd.DataFrame, list[dict], pd.Data
 
 def code_versions(root: str | Path) -> dict[str, list[str]]:
     """The code versions that ran each strategy's runs below ``root`` (their ``status.json``'s
-    ``code_versions``), in first-seen order, by strategy."""
+    ``code_versions``, :func:`~fleet_rl.reports.claims.run_provenance`), in first-seen order, by
+    strategy; runs without a ``status.json`` are left out."""
     out: dict[str, list[str]] = {}
-    for csv in sorted(Path(root).rglob("episodes.csv")):
-        status = csv.parent / STATUS_JSON
-        df = pd.read_csv(csv, nrows=1)
-        if df.empty or "strategy" not in df or not status.exists():
+    for r in run_provenance(root).itertuples():
+        df = pd.read_csv(Path(root) / r.run / EPISODES_CSV, nrows=1)
+        if df.empty or "strategy" not in df or not (Path(root) / r.run / STATUS_JSON).exists():
             continue
         seen = out.setdefault(str(df["strategy"].iloc[0]), [])
-        seen += [v for v in json.loads(status.read_text()).get("code_versions", []) if v not in seen]
+        seen += [v for v in r.code_versions.split("|") if v not in seen and v != "unrecorded"]
     return out
 
 
