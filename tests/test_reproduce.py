@@ -233,32 +233,44 @@ def _figure3_runs(root: Path, first: int, diffs, rng) -> None:
 
 
 def test_claim_4_is_judged_again_on_the_further_seeds_with_its_detectable_difference(tmp_path):
-    """A small lead that 10 trials cannot separate from noise, but 30 can: two verdicts, each with
-    the difference its own trials detect at 80% power; the further runs join the provenance."""
+    """A lead of 1 with a spread of 1.5: 10 trials do not separate it from noise, 30 do. Two
+    verdicts, each with the difference its own trials detect at 80% power; the further runs join
+    the provenance."""
     rng = np.random.default_rng(1)
-    lead = lambda k: 1.0 + rng.normal(0, 1.5, k)  # noqa: E731
+    lead = 1.0 + rng.normal(0, 1.5, 30)
+    lead[:10] -= lead[:10].mean() - 0.5  # the first ten: a mean lead of 0.5, too small for them
     out, more = tmp_path / "reproduction", tmp_path / "figure3_seeds_10-29"
-    _figure3_runs(out, 0, lead(10), rng)
-    _figure3_runs(more, 10, lead(20), rng)
+    _figure3_runs(out, 0, lead[:10], rng)
+    _figure3_runs(more, 10, lead[10:], rng)
     text = claims_report(out, out / "runs", more=[more])
     rows = [line for line in text.splitlines() if line.startswith("| (4)")]
     assert len(rows) == 2, rows
-    assert "(mean ± 95% CI, 10 trials)" in rows[0] and "on all 30 trials" in rows[1]
+    assert "(mean ± 95% CI, 10 trials)" in rows[0] and "on all 30 trials |" in rows[1]
     assert "(mean ± 95% CI, 30 trials)" in rows[1]
+    assert rows[0].endswith("**partly holds** |"), rows[0]  # all agents slowest; most similar not significantly faster
+    assert rows[1].endswith("**holds** |"), rows[1]
     detect = [float(r.split("at 80% power: ")[1].split(")")[0]) for r in rows]
     assert detect[1] < detect[0]  # more trials detect a smaller difference
-    assert rows[1].endswith("**holds** |"), rows[1]
     assert "`figure3_seeds_10-29/most_similar`" in text and "Produced by one code version: `c0ffee`" in text
     assert "Further trials of Figure 3 in `figure3_seeds_10-29`: no record of how it ran." in text
 
 
-def test_further_seeds_that_repeat_the_reproductions_are_refused(tmp_path):
-
+def test_further_trials_that_do_not_fit_the_reproductions_are_refused(tmp_path):
+    """Repeated seeds, trials of another length, a directory without Figure 3 trials or without
+    its collected CSV: each a one-line error naming the directory."""
     rng = np.random.default_rng(2)
     out, more = tmp_path / "reproduction", tmp_path / "more"
     _figure3_runs(out, 0, np.ones(10), rng)
     _figure3_runs(more, 5, np.ones(10), rng)
     with pytest.raises(RunDirectoryError, match="repeat .* seed 5: each directory must hold other seeds"):
+        claims_report(out, out / "runs", more=[more])
+    rows = pd.read_csv(more / "cartpole.csv")
+    rows["seed"] += 10
+    rows[rows["episode"] < 2].to_csv(more / "cartpole.csv", index=False)  # one learned episode, not two
+    with pytest.raises(RunDirectoryError, match=r"end at learned episode\(s\) \[1\], the reproduction's at \[2\]"):
+        claims_report(out, out / "runs", more=[more])
+    rows.assign(experiment="naive").to_csv(more / "cartpole.csv", index=False)
+    with pytest.raises(RunDirectoryError, match="holds no Figure 3 trials"):
         claims_report(out, out / "runs", more=[more])
     (more / "cartpole.csv").unlink()
     with pytest.raises(RunDirectoryError, match="holds no cartpole.csv"):
@@ -266,7 +278,7 @@ def test_further_seeds_that_repeat_the_reproductions_are_refused(tmp_path):
 
 
 def test_a_seed_override_starts_every_run_there():
-    """``seed=K`` shifts the seeds of every run (the split blocks' too) instead of repeating K."""
+    """``seed=K`` starts the seeds of every run (the split blocks' too) at K."""
     from fleet_rl.drivers.reproduce import _first_seed, _runs
 
     assert _runs("correlation_sweep", 10, 10) == [
@@ -275,8 +287,46 @@ def test_a_seed_override_starts_every_run_there():
     ]
     assert _runs("most_similar", 20, 10) == [("most_similar", 10, 20)]
     assert _first_seed("seed=10") == 10
-    with pytest.raises(ValueError, match="non-negative integer"):
-        _first_seed("seed=-1")
+    for bad in ("seed=-1", "seed=abc", "seed=", "seed=³"):
+        with pytest.raises(ValueError, match="non-negative integer"):
+            _first_seed(bad)
+
+
+def test_seeds_trials_and_further_directories_are_checked_before_any_run(tmp_path):
+    """``++seed=K`` or ``trials=N`` among the overrides, and a ``--more-seeds`` directory without
+    runs, the output directory itself or two of one name, stop the command before it writes."""
+    from fleet_rl.drivers.reproduce import reproduce
+
+    out = tmp_path / "out"
+    for bad in ("++seed=5", "+seed=5", "trials=3"):
+        with pytest.raises(ValueError, match="give the first seed as seed=K"):
+            reproduce(out, overrides=[bad], figures=["Figure 1"])
+    with pytest.raises(RunDirectoryError, match="holds no runs directory"):
+        reproduce(out, figures=["Figure 1"], more=[tmp_path / "missing"])
+    (out / "runs").mkdir(parents=True)
+    with pytest.raises(RunDirectoryError, match="is the output directory itself"):
+        reproduce(out, figures=["Figure 1"], more=[out])
+    for d in (tmp_path / "a" / "more", tmp_path / "b" / "more"):
+        (d / "runs").mkdir(parents=True)
+    with pytest.raises(RunDirectoryError, match="need different names"):
+        reproduce(out, figures=["Figure 1"], more=[tmp_path / "a" / "more", tmp_path / "b" / "more"])
+    assert sorted(p.name for p in out.iterdir()) == ["runs"]  # nothing written
+    r = subprocess.run(
+        [*REPRODUCE, "--report", "--out", str(out), "--more-seeds", str(tmp_path / "missing")],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0, r.stderr
+
+
+def test_mean_table_counts_rows_and_leaves_nans_out_of_the_mean():
+    from fleet_rl.reports.stats import ci95, mean_table
+
+    df = pd.DataFrame({"g": ["a", "a", "a", "b"], "v": [1.0, 3.0, np.nan, 5.0]})
+    t = mean_table(df, ["g"], "v")
+    assert t["g"].tolist() == ["a", "b"] and t["n"].tolist() == [3, 1]
+    assert t["mean"].tolist() == [2.0, 5.0]
+    assert t["ci95"].iloc[0] == pytest.approx(ci95([1.0, 3.0])) and np.isnan(t["ci95"].iloc[1])
 
 
 def test_the_record_gives_each_figure_its_wall_time_its_state_and_its_note(tmp_path):

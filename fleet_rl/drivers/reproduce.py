@@ -22,8 +22,9 @@ meant to come from one code version, and ``claims.md`` says whether it does.
 
 Further seeds: ``seed=K`` starts every experiment's seeds at ``K`` (seeds ``K ... K + trials -
 1``). So ``fleet-rl reproduce --figure "Figure 3" --trials 20 --out DIR seed=10`` runs seeds 10-29
-of Figure 3 beside a reproduction's seeds 0-9, and ``--more-seeds DIR`` (with a reproduction's run
-or with ``--report``) makes its ``claims.md`` judge claim 4 a second time, on all the trials.
+of Figure 3 beside a reproduction's seeds 0-9, and ``--more-seeds DIR`` (when a reproduction runs,
+or with ``--report``) makes its ``claims.md`` judge claim 4 a second time, on all the finished
+trials together.
 
 ``--quick`` is a first check that finishes in minutes: 2 trials, 3 learned episodes, 20 search
 iterations without restarts, 3 pre-training episodes per fleet agent and three masses in Figure 2,
@@ -120,9 +121,24 @@ def _overrides(key: str, name: str, out: Path, seed: int, trials: int, overrides
 def _first_seed(override: str) -> int:
     """The ``K`` of a ``seed=K`` override: the first seed of every run."""
     value = override.split("=", 1)[1]
-    if not value.isdigit():
+    if not (value.isascii() and value.isdigit()):
         raise ValueError(f"{override}: the first seed must be a non-negative integer")
     return int(value)
+
+
+def _more_dirs(out: Path, more: list[str | Path] | None) -> list[Path]:
+    """The ``--more-seeds`` directories, resolved and checked: each holds a ``runs`` directory, is
+    not ``out`` and has a name of its own (the reports label its runs by it)."""
+    dirs = [Path(d).resolve() for d in more or []]
+    for d in dirs:
+        if d == out:
+            raise RunDirectoryError(f"--more-seeds {d} is the output directory itself")
+        if not (d / "runs").is_dir():
+            raise RunDirectoryError(f"--more-seeds {d} holds no runs directory: it has no trials to add")
+    names = [d.name for d in dirs]
+    if len(set(names)) < len(names):
+        raise RunDirectoryError(f"--more-seeds directories need different names, got {names}")
+    return dirs
 
 
 def _load_record(path: Path, command: str, jobs: int) -> dict:
@@ -160,10 +176,12 @@ def reproduce(
             (:func:`report`).
 
     Raises:
-        ValueError: a bad argument (before anything runs).
+        ValueError: a bad argument, e.g. ``+seed=K`` or ``trials=N`` among the overrides (before
+            anything runs).
         ConfigError: a bad override, or one that does not fit an experiment (before anything is written).
-        RunDirectoryError: ``out`` is a file, or an unfinished run was started by another code
-            version (before anything runs), unless ``mixed_versions``.
+        RunDirectoryError: ``out`` is a file, a ``more`` directory holds no ``runs`` directory,
+            or an unfinished run was started by another code version (before anything runs),
+            unless ``mixed_versions``; the rest of :func:`report`'s, after the runs.
         RunFailedError: an experiment failed (its log is named).
     """
     if trials < 1 or jobs < 1:
@@ -179,7 +197,12 @@ def reproduce(
     out = Path(out).resolve()
     if out.exists() and not out.is_dir():
         raise RunDirectoryError(f"{out} is a file, not an output directory")
+    more = _more_dirs(out, more)
     overrides = list(overrides or [])
+    for o in overrides:
+        key = o.split("=", 1)[0]
+        if key.lstrip("+~") in ("seed", "trials") and key != "seed":
+            raise ValueError(f"{o}: give the first seed as seed=K and the number of trials as --trials N")
     seeds = [o for o in overrides if o.split("=", 1)[0] == "seed"]
     overrides = [o for o in overrides if o not in seeds]
     first = _first_seed(seeds[-1]) if seeds else 0
@@ -251,18 +274,21 @@ def report(
             directory's own CSVs, and ``claims.md`` judges claim 4 also on all the trials together.
 
     Raises:
-        RunDirectoryError: ``out`` holds no (finished) run.
+        RunDirectoryError: ``out`` holds no (finished) run; a ``more`` directory is ``out``, shares
+            another's name, holds no finished run, or repeats seeds of ``out`` (or of another), or
+            its trials ran another number of learned episodes.
     """
     out = Path(out).resolve()
     if not (out / "runs").is_dir():
         raise RunDirectoryError(f"{out} holds no runs directory: run the reproduction first")
     if record is None and (out / RECORD_JSON).exists():
         record = json.loads((out / RECORD_JSON).read_text())
-    more = [Path(d).resolve() for d in more or []]
-    for d in more:
-        if not (d / "runs").is_dir():
-            raise RunDirectoryError(f"{d} holds no runs directory: it has no trials to add")
-        collect([d / "runs"], d, finished_only=finished_only)
+    more = _more_dirs(out, more)
+    for d in more:  # only finished trials join claim 4
+        try:
+            collect([d / "runs"], d, finished_only=True)
+        except RunDirectoryError as err:
+            raise RunDirectoryError(f"--more-seeds {d}: {err} (leave it out until its runs finish)") from None
     csvs = {p.name for p in collect([out / "runs"], out, finished_only=finished_only).values()}
     _remove_stale(out, set(_CSVS), csvs)  # before the figures, which read them
     _remove_stale(out, set(_FIGURES), {p.name for p in make_figures(out)})
@@ -276,7 +302,9 @@ def main(argv: list[str] | None = None, prog: str = "fleet-rl reproduce") -> Non
     parser = argparse.ArgumentParser(
         prog=prog, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="Hydra overrides for every run")
+    parser.add_argument(
+        "overrides", nargs="*", metavar="KEY=VALUE", help="Hydra overrides for every run (seed=K: the first seed)"
+    )
     parser.add_argument("--quick", action="store_true", help="a first check in minutes (not the paper's budget)")
     parser.add_argument("--trials", type=int, default=None, help="seeds per experiment (default 10; --quick: 2)")
     parser.add_argument("--jobs", type=int, default=2, help="experiments run at the same time (default 2)")
@@ -305,7 +333,8 @@ def main(argv: list[str] | None = None, prog: str = "fleet-rl reproduce") -> Non
         type=Path,
         default=[],
         metavar="DIR",
-        help="another reproduction's output with further seeds of Figure 3: claim 4 is judged on all trials too",
+        help="another reproduction's output with further seeds of Figure 3 (repeatable): claim 4 is judged "
+        "on all the trials too",
     )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")

@@ -48,12 +48,13 @@ def code_version() -> str:
     """The commit of the checkout that holds this package (40 hex digits), with ``+dirty`` appended
     where a tracked or untracked file under :data:`CODE_PATHS` differs from it. Where the package is
     not in a git checkout (e.g. installed from a wheel), its installed version, as
-    ``"fleet_rl 0.1.0 (installed)"``, or ``"unknown"`` without one. Computed once per process."""
+    ``"fleet_rl 0.1.0 (installed)"``; ``"unknown"`` for a source tree that git cannot name (or an
+    installed package without metadata). Computed once per process."""
     if not (_ROOT / "pyproject.toml").is_file() or not (_ROOT / "conf").is_dir():
         return _installed()  # an installed package: the directory above it is not its checkout
     commit = _git("rev-parse", "HEAD")
     if not commit:
-        return _installed()
+        return "unknown"  # a source tree that git cannot name: it may differ from any release
     changed = _git("status", "--porcelain", "--", *CODE_PATHS)
     return commit + ("+dirty" if changed else "")
 

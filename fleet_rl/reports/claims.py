@@ -97,18 +97,15 @@ def _claim3(df: pd.DataFrame) -> list[str]:
     return [f"{head} {ours} | {verdict([holds])} |"]
 
 
-def _claim4(df: pd.DataFrame, which: str = "") -> list[str]:
-    """Claim 4's row for the Figure 3 trials in ``df``; ``which`` names the trials in the row's head
-    (e.g. "on all 30 trials") where the report judges the claim more than once."""
-    head = (
-        "| (4) Figure 3: dependent GPs (most similar agent) learn faster than target-only; all agents slowest"
-        + (f", {which}" if which else "")
-        + " |"
-    )
+def _claim4(df: pd.DataFrame, all_trials: bool = False) -> list[str]:
+    """Claim 4's row for the Figure 3 trials in ``df`` (episode rows); ``all_trials``: the row of
+    the second verdict, on the reproduction's trials and the further ones, named so in its head."""
+    head = "| (4) Figure 3: dependent GPs (most similar agent) learn faster than target-only; all agents slowest"
     t = totals(df)
-    if not all(e in t for e in ("target_only", "all_agents", "most_similar")):
-        return [f"{head} not run | — |"]
+    if not all(e in t for e in FIGURE3):
+        return [f"{head}{', on all trials' if all_trials else ''} | not run | — |"]
     mt, am = paired(t["most_similar"], t["target_only"]), paired(t["all_agents"], t["most_similar"])
+    head += f", on all {mt.n} trials |" if all_trials else " |"
     at = paired(t["all_agents"], t["target_only"])
     last = int(df["episode"].max())
     ours = (
@@ -168,14 +165,51 @@ def _figure_finished(experiments: list[str], prov: pd.DataFrame) -> bool:
     return True
 
 
+def _record(path: Path) -> dict:
+    """A reproduction's record (``reproduction.json``), ``{}`` where there is none.
+
+    Raises:
+        RunDirectoryError: the file is not a JSON object (naming it).
+    """
+    if not path.exists():
+        return {}
+    try:
+        value = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise RunDirectoryError(f"{path} cannot be read ({err})") from None
+    if not isinstance(value, dict):
+        raise RunDirectoryError(f"{path} cannot be read (not a JSON object)")
+    return value
+
+
+def _last_episode(rows: pd.DataFrame) -> set[int]:
+    """The last episodes that the trials of ``rows`` reached (one value where they all ran alike)."""
+    return set(rows.groupby(["experiment", "seed"])["episode"].max().astype(int)) if len(rows) else set()
+
+
 def _more_trials(cart: pd.DataFrame, more: list[Path]) -> pd.DataFrame:
-    """Figure 3's rows of ``cart`` and of every ``more`` directory's ``cartpole.csv`` (other seeds)."""
+    """Figure 3's episode rows (:data:`~fleet_rl.experiments.results.EPISODE_COLUMNS`, the
+    experiments of :data:`FIGURE3` only) of ``cart`` and of every ``more`` directory's collected
+    ``cartpole.csv``, which hold other seeds of the same experiments.
+
+    Raises:
+        RunDirectoryError: a directory without ``cartpole.csv`` or without Figure 3 rows in it; a
+            seed that two of them ran; trials that ran another number of learned episodes.
+    """
     frames = [cart[cart["experiment"].isin(FIGURE3)]]
     for d in more:
         if not (d / "cartpole.csv").exists():
             raise RunDirectoryError(f"{d} holds no cartpole.csv: it has no Figure 3 runs to add")
         rows = read_episodes(d / "cartpole.csv")
-        frames.append(rows[rows["experiment"].isin(FIGURE3)])
+        rows = rows[rows["experiment"].isin(FIGURE3)]
+        if rows.empty:
+            raise RunDirectoryError(f"{d}/cartpole.csv holds no Figure 3 trials ({', '.join(FIGURE3)})")
+        if _last_episode(frames[0]) and _last_episode(rows) != _last_episode(frames[0]):
+            raise RunDirectoryError(
+                f"{d}'s trials end at learned episode(s) {sorted(_last_episode(rows))}, the "
+                f"reproduction's at {sorted(_last_episode(frames[0]))}: only like trials are judged together"
+            )
+        frames.append(rows)
     df = pd.concat(frames, ignore_index=True)
     key = ["experiment", "seed", "agent", "episode"]
     dup = df.duplicated(key, keep=False)
@@ -222,7 +256,7 @@ def claims_report(
     for d in more:
         extra = run_provenance(d / "runs")
         extra["run"] = [f"{d.name}/{r}" for r in extra["run"]]
-        prov = pd.concat([prov, extra], ignore_index=True)
+        prov = pd.concat([prov, extra], ignore_index=True).astype({"finished": bool})
     versions = sorted({v for vs in prov["code_versions"] for v in vs.split("|")})
     lines = [
         "# The paper's claims against this reproduction",
@@ -253,9 +287,7 @@ def claims_report(
     lines += _claim3(cart if cart is not None else empty)
     lines += _claim4(cart if cart is not None else empty)
     if more:
-        all_trials = _more_trials(cart if cart is not None else empty, more)
-        count = all_trials[all_trials["agent"] == 0]["seed"].nunique()
-        lines += _claim4(all_trials, f"on all {count} trials")
+        lines += _claim4(_more_trials(cart if cart is not None else empty, more), all_trials=True)
     lines += [
         "",
         f"Rules (significance level {ALPHA}): (1) dependent > naive when the mean total is higher with a "
@@ -283,9 +315,9 @@ def claims_report(
             if r.get("note"):
                 lines += ["", f"{name}: {r['note']}"]
     for d in more:
-        extra = json.loads((d / "reproduction.json").read_text()) if (d / "reproduction.json").exists() else {}
-        seconds = sum(r["wall_seconds"] for r in extra.get("figures", {}).values())
-        ran = f"`{extra['command']}`, {seconds / 60:.1f} min" if extra else "no record of how it ran"
+        extra = _record(d / "reproduction.json")
+        seconds = sum(r.get("wall_seconds", 0.0) for r in extra.get("figures", {}).values())
+        ran = f"`{extra.get('command', '')}`, {seconds / 60:.1f} min" if extra else "no record of how it ran"
         lines += ["", f"Further trials of Figure 3 in `{d.name}`: {ran}."]
     lines += ["", "## Runs", "", "| run | finished | config hash | code version(s) |", "|---|---|---|---|"]
     lines += [f"| `{r.run}` | {r.finished} | `{r.config_hash[:12]}` | `{r.code_versions}` |" for r in prov.itertuples()]

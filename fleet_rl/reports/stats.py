@@ -56,7 +56,8 @@ def ci95(values) -> float:
 
 
 def mean_table(df: pd.DataFrame, by: list[str], value: str) -> pd.DataFrame:
-    """Per group of ``by``: ``n`` values, their ``mean`` and the ``ci95`` half width of column ``value``.
+    """Per group of ``by``: its ``n`` rows, and the ``mean`` and ``ci95`` half width of column
+    ``value`` over them (NaN values left out of both).
 
     Returns a frame with the columns ``[*by, "n", "mean", "ci95"]``, one row per group.
     """
