@@ -223,7 +223,8 @@ def test_compute_time_counts_a_lockstep_episode_by_its_slowest_fit_and_search(tm
 
 
 def test_summary_gives_no_interval_for_a_single_trial(tmp_path):
-    from fleet_rl.reports.plots import ci95, summary
+    from fleet_rl.reports.plots import summary
+    from fleet_rl.reports.stats import ci95
 
     assert np.isnan(ci95([3.0]))
     assert ci95([1.0, 2.0, 3.0]) == pytest.approx(4.302652729911275 / 3**0.5)  # t(0.975, 2) * sd 1 / sqrt(3)
