@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# Run (or continue) one part of the release from the worktree pinned at its commit.
+#   results/release/run.sh PART      PART: reproduction | figure3_seeds_10-29 | fleet |
+#                                          fleet_newcomer_similar | fleet_newcomer_dissimilar
+# Every part resumes from its last finished episode when run again. Outputs go to $RELEASE_OUT
+# (default /work/release_out), logs of each invocation to $RELEASE_OUT/PART_N.log.
+set -euo pipefail
+COMMIT=d48d335ca6772c54cff8b1cacd026de0585ecf2b
+TREE=${RELEASE_TREE:-/work/release}
+OUT=${RELEASE_OUT:-/work/release_out}
+part=${1:?"usage: $0 PART"}
+if [ ! -d "$TREE" ]; then
+  git worktree add --detach "$TREE" "$COMMIT"
+fi
+[ "$(git -C "$TREE" rev-parse HEAD)" = "$COMMIT" ] || { echo "$TREE is not at $COMMIT" >&2; exit 2; }
+if [ ! -x "$TREE/.venv/bin/fleet-rl" ]; then
+  python3 -m venv "$TREE/.venv"
+  "$TREE/.venv/bin/pip" install -q torch==2.13.0
+  "$TREE/.venv/bin/pip" install -q -e "$TREE"
+fi
+scenario=(--trials 10 --strategy independent --strategy dependent --strategy top_k --strategy guarded_returns
+  env=cartpole fleet.arrival=newcomers fleet.newcomers=1 fleet.experience=5)
+case "$part" in
+  reproduction) cmd=(reproduce --out "$OUT/reproduction") ;;
+  figure3_seeds_10-29) cmd=(reproduce --figure "Figure 3" --trials 20 --out "$OUT/figure3_seeds_10-29" seed=10) ;;
+  fleet) cmd=(fleet --trials 10 --out "$OUT/fleet") ;;
+  fleet_newcomer_similar) cmd=(fleet "${scenario[@]}" --out "$OUT/$part" fleet.size=5 'fleet.spread=[0.5,0.7]') ;;
+  fleet_newcomer_dissimilar) cmd=(fleet "${scenario[@]}" --out "$OUT/$part" fleet.size=4) ;;
+  *) echo "unknown part $part" >&2; exit 2 ;;
+esac
+mkdir -p "$OUT"
+n=1
+while [ -e "$OUT/${part}_$n.log" ]; do n=$((n + 1)); done
+cd "$TREE"
+echo "$(date -u '+%F %T') start: fleet-rl ${cmd[*]}" | tee "$OUT/${part}_$n.log"
+"$TREE/.venv/bin/fleet-rl" "${cmd[@]}" >> "$OUT/${part}_$n.log" 2>&1
+echo "$(date -u '+%F %T') end" >> "$OUT/${part}_$n.log"
