@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Run (or continue) one part of the release from the worktree pinned at its commit.
-#   results/release/run.sh PART      PART: reproduction | figure3_seeds_10-29 | fleet |
+#   results/release/run.sh PART      PART: reproduction | figure3_seeds_10-29 | fleet_bench | fleet |
 #                                          fleet_newcomer_similar | fleet_newcomer_dissimilar
 # Every part resumes from its last finished episode when run again. Outputs go to $RELEASE_OUT
 # (default /work/release_out), logs of each invocation to $RELEASE_OUT/PART_N.log.
@@ -23,7 +23,12 @@ scenario=(--trials 10 --strategy independent --strategy dependent --strategy top
 case "$part" in
   reproduction) cmd=(reproduce --out "$OUT/reproduction") ;;
   figure3_seeds_10-29) cmd=(reproduce --figure "Figure 3" --trials 20 --out "$OUT/figure3_seeds_10-29" seed=10) ;;
-  fleet) cmd=(fleet --trials 10 --out "$OUT/fleet") ;;
+  fleet_bench)  # the fleet's cost and memory against N, for fleet_claims.md's scale claims (alone on the machine)
+    mkdir -p "$OUT/fleet"
+    cd "$TREE"
+    "$TREE/.venv/bin/python" scripts/bench.py fleet --sizes 2 4 8 16 32 --csv "$OUT/fleet/bench.csv" | tee "$OUT/fleet/bench.txt"
+    exit 0 ;;
+  fleet) cmd=(fleet --trials 10 --out "$OUT/fleet" --bench-csv "$OUT/fleet/bench.csv") ;;
   fleet_newcomer_similar) cmd=(fleet "${scenario[@]}" --out "$OUT/$part" fleet.size=5 'fleet.spread=[0.5,0.7]') ;;
   fleet_newcomer_dissimilar) cmd=(fleet "${scenario[@]}" --out "$OUT/$part" fleet.size=4) ;;
   *) echo "unknown part $part" >&2; exit 2 ;;
