@@ -1,0 +1,6 @@
+- +experiment=correlation_sweep
+- seed=5
+- trials=5
+- threads=1
+- progress=false
+- cache_dir=/work/release_out/reproduction/cache
