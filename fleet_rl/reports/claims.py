@@ -34,6 +34,7 @@ from scipy import stats
 from fleet_rl.errors import RunDirectoryError
 from fleet_rl.experiments.checkpoint import CHECKPOINT, load_samples
 from fleet_rl.experiments.results import CORRELATIONS_CSV, EPISODES_CSV, STATUS_JSON, read_episodes
+from fleet_rl.reports.collect import _read_json
 from fleet_rl.reports.plots import totals
 from fleet_rl.reports.stats import ALPHA, POWER, format_p, format_values, paired, verdict, wilson
 
@@ -171,15 +172,7 @@ def _record(path: Path) -> dict:
     Raises:
         RunDirectoryError: the file is not a JSON object (naming it).
     """
-    if not path.exists():
-        return {}
-    try:
-        value = json.loads(path.read_text())
-    except (OSError, ValueError) as err:
-        raise RunDirectoryError(f"{path} cannot be read ({err})") from None
-    if not isinstance(value, dict):
-        raise RunDirectoryError(f"{path} cannot be read (not a JSON object)")
-    return value
+    return _read_json(path, dict) if path.exists() else {}
 
 
 def _last_episode(rows: pd.DataFrame) -> set[int]:
