@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Run (or continue) one part of the release from the worktree pinned at its commit.
 #   results/release/run.sh PART      PART: reproduction | figure3_seeds_10-29 | fleet_bench | fleet |
-#                                          fleet_newcomer_similar | fleet_newcomer_dissimilar
+#                                          fleet_newcomer_similar | fleet_newcomer_dissimilar | warm_start
 # Every part resumes from its last finished episode when run again. Outputs go to $RELEASE_OUT
 # (default /work/release_out), logs of each invocation to $RELEASE_OUT/PART_N.log.
 set -euo pipefail
@@ -27,6 +27,19 @@ case "$part" in
     mkdir -p "$OUT/fleet"
     cd "$TREE"
     "$TREE/.venv/bin/python" scripts/bench.py fleet --sizes 2 4 8 16 32 --csv "$OUT/fleet/bench.csv" | tee "$OUT/fleet/bench.txt"
+    exit 0 ;;
+  warm_start)  # warm refits against cold fits on the finished reproduction's Figure 3 runs (seed 0)
+    mkdir -p "$OUT/warm_start"
+    cd "$TREE"
+    bench=("$TREE/.venv/bin/python" scripts/bench.py)
+    for name in all_agents most_similar; do
+      runs=(--run-dir "$OUT/reproduction/runs/$name" --cache "$OUT/reproduction/cache")
+      "${bench[@]}" heldout "${runs[@]}" --episodes 3 6 --seeds 0 --csv "$OUT/warm_start/heldout_$name.csv" \
+        "+experiment=$name" | tee "$OUT/warm_start/heldout_$name.txt"
+      "${bench[@]}" profile "${runs[@]}" --episode 6 "+experiment=$name" | tee "$OUT/warm_start/profile_${name}_warm.txt"
+      "${bench[@]}" profile "${runs[@]}" --episode 6 "+experiment=$name" model.refit_iterations=null \
+        | tee "$OUT/warm_start/profile_${name}_cold.txt"
+    done
     exit 0 ;;
   fleet) cmd=(fleet --trials 10 --out "$OUT/fleet" --bench-csv "$OUT/fleet/bench.csv") ;;
   fleet_newcomer_similar) cmd=(fleet "${scenario[@]}" --out "$OUT/$part" fleet.size=5 'fleet.spread=[0.5,0.7]') ;;
