@@ -96,6 +96,32 @@ def test_the_fleet_report_measures_the_newcomers(newcomer_runs, tmp_path):
     assert "detectable at 80% power" in text and "| dependent | `" in text  # its code version
 
 
+def test_fleet_report_flag_reports_the_runs_it_finds_and_runs_nothing(newcomer_runs, tmp_path):
+    runs, _ = newcomer_runs
+    out = tmp_path / "study"
+    for name in ("independent", "dependent"):
+        shutil.copytree(runs[name][0], out / "runs" / name)
+    before = {p: p.stat().st_mtime_ns for p in (out / "runs").rglob("*")}
+    fleet = [sys.executable, "-m", "fleet_rl", "fleet"]
+    proc = subprocess.run([*fleet, "--report", "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    text = (out / "fleet_claims.md").read_text()
+    assert "newcomers 0 joining experienced members" in text and "| dependent | `" in text
+    assert {p: p.stat().st_mtime_ns for p in (out / "runs").rglob("*")} == before  # nothing ran
+    assert not (out / "fleet_runs.json").exists() and not (out / "logs").exists()
+    for extra, word in (
+        (["--strategy", "dependent"], "--strategy"),
+        (["--trials", "3"], "--trials"),
+        (["seed=1"], "KEY=VALUE"),
+    ):
+        proc = subprocess.run([*fleet, "--report", "--out", str(out), *extra], capture_output=True, text=True)
+        assert proc.returncode == 2
+        assert proc.stderr.strip() == f"fleet: error: --report runs nothing, so {word} cannot apply"
+    proc = subprocess.run([*fleet, "--report", "--out", str(tmp_path / "none")], capture_output=True, text=True)
+    assert proc.returncode == 2 and proc.stderr.strip().count("\n") == 0 and "holds no runs directory" in proc.stderr
+    assert not (tmp_path / "none").exists()
+
+
 def test_staggered_members_join_one_after_another(tmp_path):
     proc = _run(tmp_path / "run", "strategy=dependent", "fleet.arrival=staggered", "fleet.stagger=1", "episodes=3")
     assert proc.returncode == 0, proc.stderr[-2000:]

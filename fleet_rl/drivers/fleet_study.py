@@ -7,6 +7,10 @@ figures and ``fleet_claims.md`` (:func:`~fleet_rl.reports.fleet_report.fleet_rep
 Rerunning the command continues every run from its last finished episode and skips finished ones;
 ``OUT/fleet_runs.json`` records the command and each strategy's wall time, summed over the
 invocations that ran it.
+
+``--report`` runs nothing: it writes the tables, figures and ``fleet_claims.md`` of the runs below
+``OUT/runs`` as they stand (an unfinished run is reported as such), e.g. while a long study goes on
+or for runs copied from elsewhere.
 """
 
 from __future__ import annotations
@@ -83,6 +87,15 @@ def run_fleet(
     return fleet_report(out / "runs", out, bench_csv)
 
 
+def _report(out: Path, bench_csv: Path | None) -> Path:
+    """``fleet-rl fleet --report``: the report of the runs below ``out/runs``, written into ``out``."""
+    if not (out / "runs").is_dir():
+        raise RunDirectoryError(f"{out} holds no runs directory: nothing to report")
+    if bench_csv is not None and not Path(bench_csv).is_file():
+        raise ValueError(f"no such benchmark CSV: {bench_csv}")
+    return fleet_report(out / "runs", out, bench_csv)
+
+
 def main(argv: list[str] | None = None, prog: str = "fleet-rl fleet") -> None:
     """Entry point of ``fleet-rl fleet`` (also ``scripts/fleet.py``)."""
     parser = argparse.ArgumentParser(
@@ -98,8 +111,26 @@ def main(argv: list[str] | None = None, prog: str = "fleet-rl fleet") -> None:
     parser.add_argument(
         "--out", type=Path, default=Path("results/fleet"), help="output directory (default results/fleet)"
     )
+    parser.add_argument(
+        "--report", action="store_true", help="run nothing: write fleet_claims.md from the runs below OUT/runs"
+    )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
+    if args.report:
+        given = [
+            opt
+            for opt, v in (
+                ("--trials", args.trials != parser.get_default("trials")),
+                ("--jobs", args.jobs != parser.get_default("jobs")),
+                ("--strategy", args.strategy),
+                ("KEY=VALUE", args.overrides),
+            )
+            if v
+        ]
+        if given:
+            parser.exit(2, f"fleet: error: --report runs nothing, so {', '.join(given)} cannot apply\n")
+        run_command("fleet", lambda: _report(args.out, args.bench_csv))
+        return
     command = f"{prog} " + shlex.join(argv if argv is not None else sys.argv[1:])
     what = (args.out, args.trials, args.jobs, args.strategy, args.overrides, args.bench_csv, command.strip())
     run_command("fleet", lambda: run_fleet(*what))
