@@ -262,7 +262,9 @@ def test_further_trials_that_do_not_fit_the_reproductions_are_refused(tmp_path):
     out, more = tmp_path / "reproduction", tmp_path / "more"
     _figure3_runs(out, 0, np.ones(10), rng)
     _figure3_runs(more, 5, np.ones(10), rng)
-    with pytest.raises(RunDirectoryError, match="repeat .* seed 5: each directory must hold other seeds"):
+    with pytest.raises(
+        RunDirectoryError, match="seed=5, .*: the added trials repeat a seed; each directory must hold other seeds"
+    ):
         claims_report(out, out / "runs", more=[more])
     rows = pd.read_csv(more / "cartpole.csv")
     rows["seed"] += 10

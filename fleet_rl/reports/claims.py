@@ -34,7 +34,7 @@ from scipy import stats
 from fleet_rl.errors import RunDirectoryError
 from fleet_rl.experiments.checkpoint import CHECKPOINT, load_samples
 from fleet_rl.experiments.results import CORRELATIONS_CSV, EPISODES_CSV, STATUS_JSON, read_episodes
-from fleet_rl.reports.collect import _read_json
+from fleet_rl.reports.collect import _check_unique, _read_json
 from fleet_rl.reports.plots import totals
 from fleet_rl.reports.stats import ALPHA, POWER, format_p, format_values, paired, verdict, wilson
 
@@ -204,14 +204,8 @@ def _more_trials(cart: pd.DataFrame, more: list[Path]) -> pd.DataFrame:
             )
         frames.append(rows)
     df = pd.concat(frames, ignore_index=True)
-    key = ["experiment", "seed", "agent", "episode"]
-    dup = df.duplicated(key, keep=False)
-    if dup.any():
-        first = df[dup].iloc[0]
-        raise RunDirectoryError(
-            f"the added trials repeat {first['experiment']} seed {first['seed']}: "
-            "each directory must hold other seeds than the reproduction's"
-        )
+    why = "the added trials repeat a seed; each directory must hold other seeds than the reproduction's"
+    _check_unique(df, ["experiment", "seed", "agent", "episode"], "Figure 3's trials", why)
     return df
 
 

@@ -78,12 +78,13 @@ def _write(df: pd.DataFrame, path: Path) -> None:
     atomic_write_text(path, df.to_csv(index=False, lineterminator="\n"))
 
 
-def _check_unique(df: pd.DataFrame, key: list[str], what: str) -> None:
+def _check_unique(df: pd.DataFrame, key: list[str], what: str, why: str = "runs overlap") -> None:
+    """Raise :class:`RunDirectoryError` (one line ending in ``why``) if two rows of ``df`` share ``key``."""
     dup = df.duplicated(key, keep=False)
     if dup.any():
         first = df[dup].iloc[0]
         where = ", ".join(f"{k}={first[k]}" for k in key)
-        raise RunDirectoryError(f"{int(dup.sum())} rows of {what} share their key ({where}, ...): runs overlap")
+        raise RunDirectoryError(f"{int(dup.sum())} rows of {what} share their key ({where}, ...): {why}")
 
 
 def collect(roots, out_dir: str | Path = "results", finished_only: bool = False) -> dict[str, Path]:
