@@ -48,7 +48,7 @@ for part in "${runs[@]}" warm_start; do
   rm -rf "results/$part"
   cp -r "$OUT/$part" "results/$part"
 done
-find results -name run.lock -delete
+find results \( -name "*.lock" -o -name "*.partial" \) -delete  # locks, and no unfinished pre-training
 git rm -rq results/release/reproduction  # the staging copy of the unfinished reproduction
 cp "$OUT"/*.log results/release/
 fleet-rl reproduce --report --out results/figure3_seeds_10-29
