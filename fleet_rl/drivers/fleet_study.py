@@ -59,8 +59,7 @@ def run_fleet(
     out = Path(out).resolve()
     if out.exists() and not out.is_dir():
         raise RunDirectoryError(f"{out} is a file, not an output directory")
-    if bench_csv is not None and not Path(bench_csv).is_file():
-        raise ValueError(f"no such benchmark CSV: {bench_csv}")
+    _check_bench_csv(bench_csv)
     jobs_of = {
         s: [
             "+experiment=fleet",
@@ -87,12 +86,16 @@ def run_fleet(
     return fleet_report(out / "runs", out, bench_csv)
 
 
+def _check_bench_csv(bench_csv: str | Path | None) -> None:
+    if bench_csv is not None and not Path(bench_csv).is_file():
+        raise ValueError(f"no such benchmark CSV: {bench_csv}")
+
+
 def _report(out: Path, bench_csv: Path | None) -> Path:
     """``fleet-rl fleet --report``: the report of the runs below ``out/runs``, written into ``out``."""
     if not (out / "runs").is_dir():
         raise RunDirectoryError(f"{out} holds no runs directory: nothing to report")
-    if bench_csv is not None and not Path(bench_csv).is_file():
-        raise ValueError(f"no such benchmark CSV: {bench_csv}")
+    _check_bench_csv(bench_csv)
     return fleet_report(out / "runs", out, bench_csv)
 
 
