@@ -24,7 +24,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from fleet_rl.drivers.jobs import check_jobs, run_command, run_commands, timed_record
+from fleet_rl.drivers.jobs import check_jobs, refuse_run_options, run_command, run_commands, timed_record
 from fleet_rl.errors import RunDirectoryError
 from fleet_rl.reports.fleet_report import STRATEGIES, fleet_report
 
@@ -120,18 +120,13 @@ def main(argv: list[str] | None = None, prog: str = "fleet-rl fleet") -> None:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     if args.report:
-        given = [
-            opt
-            for opt, v in (
-                ("--trials", args.trials != parser.get_default("trials")),
-                ("--jobs", args.jobs != parser.get_default("jobs")),
-                ("--strategy", args.strategy),
-                ("KEY=VALUE", args.overrides),
-            )
-            if v
-        ]
-        if given:
-            parser.exit(2, f"fleet: error: --report runs nothing, so {', '.join(given)} cannot apply\n")
+        given = {
+            "--trials": args.trials != parser.get_default("trials"),
+            "--jobs": args.jobs != parser.get_default("jobs"),
+            "--strategy": args.strategy,
+            "KEY=VALUE": args.overrides,
+        }
+        refuse_run_options(parser, "fleet", given)
         run_command("fleet", lambda: _report(args.out, args.bench_csv))
         return
     command = f"{prog} " + shlex.join(argv if argv is not None else sys.argv[1:])

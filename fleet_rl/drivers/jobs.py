@@ -7,6 +7,7 @@ It needs no checkout: an installed fleet_rl launches its runs the same way.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import json
 import signal
@@ -22,7 +23,7 @@ from fleet_rl._files import atomic_write_text
 from fleet_rl.errors import FleetRLError, RunFailedError
 from fleet_rl.experiments.compose import check_command
 
-__all__ = ["job_command", "check_jobs", "run_commands", "run_command", "timed_record"]
+__all__ = ["job_command", "check_jobs", "run_commands", "run_command", "timed_record", "refuse_run_options"]
 
 
 def job_command(overrides: list[str]) -> list[str]:
@@ -107,6 +108,14 @@ def run_commands(
             proc.terminate()
             proc.wait()
             fh.close()
+
+
+def refuse_run_options(parser: argparse.ArgumentParser, prog: str, given: dict[str, object]) -> None:
+    """For a driver's ``--report``, which runs nothing: exit 2 with one line naming every option of
+    ``given`` (option name -> whether it was given) that only a run can use."""
+    named = [opt for opt, value in given.items() if value]
+    if named:
+        parser.exit(2, f"{prog}: error: --report runs nothing, so {', '.join(named)} cannot apply\n")
 
 
 def _interrupt(signum, frame) -> None:

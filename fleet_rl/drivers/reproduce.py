@@ -43,7 +43,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from fleet_rl._files import atomic_write_text
-from fleet_rl.drivers.jobs import check_jobs, run_command, run_commands, timed_record
+from fleet_rl.drivers.jobs import check_jobs, refuse_run_options, run_command, run_commands, timed_record
 from fleet_rl.errors import RunDirectoryError
 from fleet_rl.experiments.config import EXPERIMENTS
 from fleet_rl.experiments.provenance import code_version
@@ -343,18 +343,13 @@ def main(argv: list[str] | None = None, prog: str = "fleet-rl reproduce") -> Non
     overrides = [*(QUICK["all"] if args.quick else []), *args.overrides]
     per = {"correlation_sweep": QUICK["correlation_sweep"]} if args.quick else {}
     if args.report:
-        given = [
-            opt
-            for opt, v in (
-                ("--quick", args.quick),
-                ("--trials", args.trials is not None),
-                ("--figure", args.figure),
-                ("KEY=VALUE", args.overrides),
-            )
-            if v
-        ]
-        if given:
-            parser.exit(2, f"reproduce: error: --report runs nothing, so {', '.join(given)} cannot apply\n")
+        given = {
+            "--quick": args.quick,
+            "--trials": args.trials is not None,
+            "--figure": args.figure,
+            "KEY=VALUE": args.overrides,
+        }
+        refuse_run_options(parser, "reproduce", given)
         run_command("reproduce", lambda: report(out, finished_only=True, more=args.more_seeds))
         return
     command = f"{prog} " + shlex.join(argv if argv is not None else sys.argv[1:])
