@@ -4,6 +4,7 @@
 #                                          fleet_newcomer_similar | fleet_newcomer_dissimilar | warm_start
 # Every part resumes from its last finished episode when run again. Outputs go to $RELEASE_OUT
 # (default /work/release_out), logs of each invocation to $RELEASE_OUT/PART_N.log.
+# RELEASE_JOBS (default 2): how many of Figure 3's experiments run at once in figure3_seeds_10-29.
 set -euo pipefail
 COMMIT=d48d335ca6772c54cff8b1cacd026de0585ecf2b
 TREE=${RELEASE_TREE:-/work/release}
@@ -22,7 +23,8 @@ scenario=(--trials 10 --strategy independent --strategy dependent --strategy top
   env=cartpole fleet.arrival=newcomers fleet.newcomers=1 fleet.experience=5)
 case "$part" in
   reproduction) cmd=(reproduce --out "$OUT/reproduction") ;;
-  figure3_seeds_10-29) cmd=(reproduce --figure "Figure 3" --trials 20 --out "$OUT/figure3_seeds_10-29" seed=10) ;;
+  figure3_seeds_10-29)  # RELEASE_JOBS=1 while another part holds a core (the runs do not depend on it)
+    cmd=(reproduce --figure "Figure 3" --trials 20 --jobs "${RELEASE_JOBS:-2}" --out "$OUT/figure3_seeds_10-29" seed=10) ;;
   fleet_bench)  # the fleet's cost and memory against N, for fleet_claims.md's scale claims (alone on the machine)
     mkdir -p "$OUT/fleet"
     cd "$TREE"
