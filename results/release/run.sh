@@ -4,6 +4,8 @@
 #                                          fleet_newcomer_similar | fleet_newcomer_dissimilar | warm_start
 # Every part resumes from its last finished episode when run again. Outputs go to $RELEASE_OUT
 # (default /work/release_out), logs of each invocation to $RELEASE_OUT/PART_N.log.
+# While a part runs, change this file only by replacing it (write a copy, then mv): bash reads a
+# running script from its file as it goes.
 # RELEASE_JOBS (default 2): how many of Figure 3's experiments run at once in figure3_seeds_10-29.
 set -euo pipefail
 COMMIT=d48d335ca6772c54cff8b1cacd026de0585ecf2b
@@ -53,5 +55,7 @@ n=1
 while [ -e "$OUT/${part}_$n.log" ]; do n=$((n + 1)); done
 cd "$TREE"
 echo "$(date -u '+%F %T') start: fleet-rl ${cmd[*]}" | tee "$OUT/${part}_$n.log"
-"$TREE/.venv/bin/fleet-rl" "${cmd[@]}" >> "$OUT/${part}_$n.log" 2>&1
-echo "$(date -u '+%F %T') end" >> "$OUT/${part}_$n.log"
+rc=0
+"$TREE/.venv/bin/fleet-rl" "${cmd[@]}" >> "$OUT/${part}_$n.log" 2>&1 || rc=$?
+echo "$(date -u '+%F %T') end (exit status $rc)" >> "$OUT/${part}_$n.log"
+exit "$rc"

@@ -1,0 +1,6 @@
+- +experiment=target_only
+- seed=0
+- trials=10
+- threads=1
+- progress=false
+- cache_dir=/work/release_out/reproduction/cache
