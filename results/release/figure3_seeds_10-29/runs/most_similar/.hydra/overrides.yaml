@@ -1,0 +1,7 @@
+- +experiment=most_similar
+- seed=0
+- trials=20
+- threads=1
+- progress=false
+- cache_dir=/work/release_out/figure3_seeds_10-29/cache
+- seed=10
