@@ -6,7 +6,8 @@
 # (default /work/release_out), logs of each invocation to $RELEASE_OUT/PART_N.log.
 # While a part runs, change this file only by replacing it (write a copy, then mv): bash reads a
 # running script from its file as it goes.
-# RELEASE_JOBS (default 2): how many of Figure 3's experiments run at once in figure3_seeds_10-29.
+# RELEASE_JOBS (default 2): how many runs of figure3_seeds_10-29 (its experiments) or of a fleet part (its
+# strategies) go at once; 1 while another part holds a core (the runs do not depend on it).
 set -euo pipefail
 COMMIT=d48d335ca6772c54cff8b1cacd026de0585ecf2b
 TREE=${RELEASE_TREE:-/work/release}
@@ -21,12 +22,13 @@ if [ ! -x "$TREE/.venv/bin/fleet-rl" ]; then
   "$TREE/.venv/bin/pip" install -q torch==2.13.0
   "$TREE/.venv/bin/pip" install -q -e "$TREE"
 fi
-scenario=(--trials 10 --strategy independent --strategy dependent --strategy top_k --strategy guarded_returns
+jobs=${RELEASE_JOBS:-2}
+scenario=(--trials 10 --jobs "$jobs" --strategy independent --strategy dependent --strategy top_k --strategy guarded_returns
   env=cartpole fleet.arrival=newcomers fleet.newcomers=1 fleet.experience=5)
 case "$part" in
   reproduction) cmd=(reproduce --out "$OUT/reproduction") ;;
-  figure3_seeds_10-29)  # RELEASE_JOBS=1 while another part holds a core (the runs do not depend on it)
-    cmd=(reproduce --figure "Figure 3" --trials 20 --jobs "${RELEASE_JOBS:-2}" --out "$OUT/figure3_seeds_10-29" seed=10) ;;
+  figure3_seeds_10-29)
+    cmd=(reproduce --figure "Figure 3" --trials 20 --jobs "$jobs" --out "$OUT/figure3_seeds_10-29" seed=10) ;;
   fleet_bench)  # the fleet's cost and memory against N, for fleet_claims.md's scale claims (alone on the machine)
     mkdir -p "$OUT/fleet"
     cd "$TREE"
@@ -45,7 +47,7 @@ case "$part" in
         | tee "$OUT/warm_start/profile_${name}_cold.txt"
     done
     exit 0 ;;
-  fleet) cmd=(fleet --trials 10 --out "$OUT/fleet" --bench-csv "$OUT/fleet/bench.csv") ;;
+  fleet) cmd=(fleet --trials 10 --jobs "$jobs" --out "$OUT/fleet" --bench-csv "$OUT/fleet/bench.csv") ;;
   fleet_newcomer_similar) cmd=(fleet "${scenario[@]}" --out "$OUT/$part" fleet.size=5 'fleet.spread=[0.5,0.7]') ;;
   fleet_newcomer_dissimilar) cmd=(fleet "${scenario[@]}" --out "$OUT/$part" fleet.size=4) ;;
   *) echo "unknown part $part" >&2; exit 2 ;;
