@@ -23,8 +23,9 @@ if [ ! -x "$TREE/.venv/bin/fleet-rl" ]; then
   "$TREE/.venv/bin/pip" install -q -e "$TREE"
 fi
 jobs=${RELEASE_JOBS:-2}
-scenario=(--trials 10 --jobs "$jobs" --strategy independent --strategy dependent --strategy top_k --strategy guarded_returns
-  env=cartpole fleet.arrival=newcomers fleet.newcomers=1 fleet.experience=5)
+# the newcomer scenarios: options first, then every override (argparse takes the overrides in one group)
+scenario=(--trials 10 --jobs "$jobs" --strategy independent --strategy dependent --strategy top_k --strategy guarded_returns)
+newcomers=(env=cartpole fleet.arrival=newcomers fleet.newcomers=1 fleet.experience=5)
 case "$part" in
   reproduction) cmd=(reproduce --out "$OUT/reproduction") ;;
   figure3_seeds_10-29)
@@ -48,8 +49,8 @@ case "$part" in
     done
     exit 0 ;;
   fleet) cmd=(fleet --trials 10 --jobs "$jobs" --out "$OUT/fleet" --bench-csv "$OUT/fleet/bench.csv") ;;
-  fleet_newcomer_similar) cmd=(fleet "${scenario[@]}" --out "$OUT/$part" fleet.size=5 'fleet.spread=[0.5,0.7]') ;;
-  fleet_newcomer_dissimilar) cmd=(fleet "${scenario[@]}" --out "$OUT/$part" fleet.size=4) ;;
+  fleet_newcomer_similar) cmd=(fleet "${scenario[@]}" --out "$OUT/$part" "${newcomers[@]}" fleet.size=5 'fleet.spread=[0.5,0.7]') ;;
+  fleet_newcomer_dissimilar) cmd=(fleet "${scenario[@]}" --out "$OUT/$part" "${newcomers[@]}" fleet.size=4) ;;
   *) echo "unknown part $part" >&2; exit 2 ;;
 esac
 mkdir -p "$OUT"
