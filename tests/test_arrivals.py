@@ -109,8 +109,15 @@ def test_fleet_report_flag_reports_the_runs_it_finds_and_runs_nothing(newcomer_r
     assert "newcomers 0 joining experienced members" in text and "| dependent | `" in text
     assert {p: p.stat().st_mtime_ns for p in (out / "runs").rglob("*")} == before  # nothing ran
     assert not (out / "fleet_runs.json").exists() and not (out / "logs").exists()
+    assert "not started: guarded, guarded_returns, pooled, top_k." in text  # the default study: every strategy
+    # a study of two strategies: nothing else reported as missing, no guard claim, no row of another
+    both = ["--strategy", "independent", "--strategy", "dependent"]
+    proc = subprocess.run([*fleet, "--report", "--out", str(out), *both], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    text = (out / "fleet_claims.md").read_text()
+    assert "not started" not in text and "guard protects" not in text and "| top_k |" not in text, text
+    assert "sharing helps" in text and "| dependent | 1–" in text
     for extra, word in (
-        (["--strategy", "dependent"], "--strategy"),
         (["--trials", "3"], "--trials"),
         (["seed=1"], "KEY=VALUE"),
     ):

@@ -127,7 +127,7 @@ def test_the_fleet_command_writes_tables_figures_and_claims(fleets):
     assert "sharing helps" in claims and "member 2 is the dissimilar one" in claims
     assert "under guarded than independent" in claims and "under guarded_returns than independent" in claims
     record = json.loads((fleets / "fleet_runs.json").read_text())
-    assert record["trials"] == 2 and record["wall_seconds"] > 0
+    assert record["trials"] == 2 and record["wall_seconds"] > 0 and record["strategies"] == list(STRATEGIES)
 
 
 def test_scale_claims_follow_their_rules():
@@ -238,7 +238,7 @@ def test_areas_of_unfinished_runs_cover_only_the_episodes_every_run_has():
 
 
 def test_each_claim_compares_its_two_strategies_over_the_episodes_both_have():
-    from fleet_rl.reports.fleet_report import _against_independent, _claim_guard, _claim_sharing, _unfinished
+    from fleet_rl.reports.fleet_report import _against_independent, _claim_guard, _claim_sharing, _studied, _unfinished
 
     def rows(strategy, episodes, value):
         return [
@@ -269,3 +269,11 @@ def test_each_claim_compares_its_two_strategies_over_the_episodes_both_have():
     assert _unfinished(complete, 5, 5) == "**Not finished**: every run present reached episode 5; not started: guarded."
     every = pd.concat([complete, pd.DataFrame(rows("guarded", 5, 1.0))], ignore_index=True)
     assert _unfinished(every, 5, 5) is None
+    # a study of some strategies: only those count as not started, and any other run found is covered
+    studied = _studied(complete, ["independent", "dependent", "guarded"])
+    assert studied == ("independent", "dependent", "guarded", "guarded_returns", "pooled", "top_k")
+    two = pd.DataFrame(rows("independent", 5, 1.0) + rows("dependent", 5, 1.0))
+    assert _unfinished(two, 5, 5, _studied(two, ["independent", "dependent"])) is None
+    assert _unfinished(two, 5, 5, _studied(two, ["independent", "dependent", "top_k"])).endswith("not started: top_k.")
+    table = "\n".join(_against_independent(two, _studied(two, ["independent", "dependent"])))
+    assert "| dependent | 1–5 |" in table and "top_k" not in table and "pooled" not in table

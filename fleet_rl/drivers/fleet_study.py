@@ -5,12 +5,13 @@
 ``OUT/runs/<strategy>``, each logging to ``OUT/logs/<strategy>.txt``, and then writes the tables,
 figures and ``fleet_claims.md`` (:func:`~fleet_rl.reports.fleet_report.fleet_report`) into ``OUT``.
 Rerunning the command continues every run from its last finished episode and skips finished ones;
-``OUT/fleet_runs.json`` records the command and each strategy's wall time, summed over the
-invocations that ran it.
+``OUT/fleet_runs.json`` records the command, the strategies it runs and the wall time, summed
+over the invocations.
 
 ``--report`` runs nothing: it writes the tables, figures and ``fleet_claims.md`` of the runs below
 ``OUT/runs`` as they stand (an unfinished run is reported as such), e.g. while a long study goes on
-or for runs copied from elsewhere.
+or for runs copied from elsewhere. The study's strategies are those given by ``--strategy``, else
+those the record names, else every one; one with no run is reported as not started.
 """
 
 from __future__ import annotations
@@ -78,12 +79,12 @@ def run_fleet(
     out.mkdir(parents=True, exist_ok=True)
     record_path = out / RECORD_JSON
     record = json.loads(record_path.read_text()) if record_path.exists() else {}
-    record.update(command=command, jobs=jobs, trials=trials)
+    record.update(command=command, jobs=jobs, trials=trials, strategies=strategies)
     record.setdefault("wall_seconds", 0.0)
     bar = tqdm(total=len(strategies), desc="fleet", unit="run")
     with timed_record(record, record, record_path) as tick, bar:
         run_commands(strategies, commands, out / "logs", jobs, bar, on_tick=tick)
-    return fleet_report(out / "runs", out, bench_csv)
+    return fleet_report(out / "runs", out, bench_csv, strategies)
 
 
 def _check_bench_csv(bench_csv: str | Path | None) -> None:
@@ -91,12 +92,16 @@ def _check_bench_csv(bench_csv: str | Path | None) -> None:
         raise ValueError(f"no such benchmark CSV: {bench_csv}")
 
 
-def _report(out: Path, bench_csv: Path | None) -> Path:
-    """``fleet-rl fleet --report``: the report of the runs below ``out/runs``, written into ``out``."""
+def _report(out: Path, bench_csv: Path | None, strategies: list[str] | None = None) -> Path:
+    """``fleet-rl fleet --report``: the report of the runs below ``out/runs``, written into ``out``,
+    for ``strategies`` (default: those ``OUT/fleet_runs.json`` names, else every one)."""
     if not (out / "runs").is_dir():
         raise RunDirectoryError(f"{out} holds no runs directory: nothing to report")
     _check_bench_csv(bench_csv)
-    return fleet_report(out / "runs", out, bench_csv)
+    record = out / RECORD_JSON
+    if strategies is None and record.is_file():
+        strategies = json.loads(record.read_text()).get("strategies")
+    return fleet_report(out / "runs", out, bench_csv, strategies)
 
 
 def main(argv: list[str] | None = None, prog: str = "fleet-rl fleet") -> None:
@@ -107,7 +112,12 @@ def main(argv: list[str] | None = None, prog: str = "fleet-rl fleet") -> None:
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="Hydra overrides for every run")
     parser.add_argument("--trials", type=int, default=10, help="seeds per strategy (default 10)")
     parser.add_argument("--jobs", type=int, default=2, help="strategies run at the same time (default 2)")
-    parser.add_argument("--strategy", action="append", choices=list(STRATEGIES), help="only this one (repeatable)")
+    parser.add_argument(
+        "--strategy",
+        action="append",
+        choices=list(STRATEGIES),
+        help="only this one (repeatable); with --report, the strategies the study ran",
+    )
     parser.add_argument(
         "--bench-csv", type=Path, default=None, help="bench.py fleet --csv output, for the scale claims"
     )
@@ -123,11 +133,10 @@ def main(argv: list[str] | None = None, prog: str = "fleet-rl fleet") -> None:
         given = {
             "--trials": args.trials != parser.get_default("trials"),
             "--jobs": args.jobs != parser.get_default("jobs"),
-            "--strategy": args.strategy,
             "KEY=VALUE": args.overrides,
         }
         refuse_run_options(parser, "fleet", given)
-        run_command("fleet", lambda: _report(args.out, args.bench_csv))
+        run_command("fleet", lambda: _report(args.out, args.bench_csv, args.strategy))
         return
     command = f"{prog} " + shlex.join(argv if argv is not None else sys.argv[1:])
     what = (args.out, args.trials, args.jobs, args.strategy, args.overrides, args.bench_csv, command.strip())

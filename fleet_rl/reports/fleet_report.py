@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -246,15 +247,16 @@ def _claim_guard(df: pd.DataFrame, members: pd.DataFrame | None, final: int, gua
     return f"| {rule} | {ours} | {verdict(not worse, last < final)} |"
 
 
-def _against_independent(df: pd.DataFrame) -> list[str]:
-    """A table: each strategy's fleet-mean area against ``independent``'s, paired over trials, over
-    the learned episodes the two have both finished (a run still behind does not hold the others back)."""
+def _against_independent(df: pd.DataFrame, studied: Sequence[str] = STRATEGIES) -> list[str]:
+    """A table: each studied strategy's fleet-mean area against ``independent``'s, paired over
+    trials, over the learned episodes the two have both finished (a run still behind does not hold
+    the others back)."""
     lines = [
         "| strategy | learned episodes | trials | fleet-mean area | independent | difference (paired p) "
         "| detectable at 80% power |",
         "|---|---|---|---|---|---|---|",
     ]
-    for strategy in (s for s in STRATEGIES if s != "independent"):
+    for strategy in (s for s in studied if s != "independent"):
         last, r, ours, ind, why_not = _fleet_pair(df, strategy, "independent")
         if why_not:
             lines.append(f"| {strategy} | {why_not} | | | | | |")
@@ -296,12 +298,20 @@ def _planned_episodes(root: str | Path) -> int:
     return max(planned, default=0)
 
 
-def _unfinished(df: pd.DataFrame, last: int, final: int) -> str | None:
-    """The report's line on runs short of episode ``final`` and strategies with no run; ``None`` if neither."""
+def _studied(df: pd.DataFrame, strategies: Sequence[str] | None) -> tuple[str, ...]:
+    """The strategies the report covers: ``strategies`` (``None``: every one) and any other that has
+    a run below the root, in :data:`STRATEGIES`' order."""
+    wanted = set(STRATEGIES if strategies is None else strategies) | set(df["strategy"])
+    return tuple(s for s in STRATEGIES if s in wanted) + tuple(sorted(wanted - set(STRATEGIES)))
+
+
+def _unfinished(df: pd.DataFrame, last: int, final: int, studied: Sequence[str] = STRATEGIES) -> str | None:
+    """The report's line on runs short of episode ``final`` and studied strategies with no run;
+    ``None`` if neither."""
     reached = df.groupby(["strategy", "seed", "agent"])["episode"].max().groupby("strategy").min()
     order = [s for s in STRATEGIES if s in reached.index] + [s for s in reached.index if s not in STRATEGIES]
     behind = ", ".join(f"{s} at episode {int(reached[s])}" for s in order if reached[s] < final)
-    missing = [s for s in STRATEGIES if s not in reached.index]
+    missing = [s for s in studied if s not in reached.index]
     if not behind and not missing:
         return None
     not_started = f"not started: {', '.join(missing)}." if missing else ""
@@ -356,9 +366,16 @@ def _plot_correlation(matrices: list[dict], path: Path) -> Path | None:
     return save_figure(fig, path)
 
 
-def fleet_report(root: str | Path, out: str | Path | None = None, bench_csv: str | Path | None = None) -> Path:
+def fleet_report(
+    root: str | Path,
+    out: str | Path | None = None,
+    bench_csv: str | Path | None = None,
+    strategies: Sequence[str] | None = None,
+) -> Path:
     """Write the fleet results of the runs below ``root`` into ``out`` (default ``root``); return
-    the path of ``fleet_claims.md``. ``bench_csv``: ``bench.py fleet --csv`` output, for the scale claims."""
+    the path of ``fleet_claims.md``. ``bench_csv``: ``bench.py fleet --csv`` output, for the scale
+    claims. ``strategies``: those the study runs (default every one); one of them with no run is
+    reported as not started, and the guard claims and the table cover these and any other found."""
     out = Path(out or root)
     out.mkdir(parents=True, exist_ok=True)
     df, matrices, members = load_fleet_runs(root)
@@ -378,7 +395,8 @@ def fleet_report(root: str | Path, out: str | Path | None = None, bench_csv: str
     fleet_auc = _fleet_mean(auc, df)
     bench = pd.read_csv(bench_csv) if bench_csv is not None and Path(bench_csv).exists() else None
     area = ", ".join(f"{s} {format_values(fleet_auc[s])}" for s in STRATEGIES if s in fleet_auc)
-    unfinished = _unfinished(df, last, final)
+    studied = _studied(df, strategies)
+    unfinished = _unfinished(df, last, final, studied)
     lines = [
         f"# The fleet experiment: {size} {df['env'].iloc[0]} members, {_arrival_text(df)}",
         "",
@@ -393,12 +411,12 @@ def fleet_report(root: str | Path, out: str | Path | None = None, bench_csv: str
         "| target | ours | verdict |",
         "|---|---|---|",
         _claim_sharing(df, final),
-        *(_claim_guard(df, members, final, guard) for guard in GUARDS),
+        *(_claim_guard(df, members, final, guard) for guard in GUARDS if guard in studied),
         *_claims_scale(bench),
         "",
         "Each strategy against `independent` (fleet-mean area, mean ± 95% CI over trials; two-sided paired t-test):",
         "",
-        *_against_independent(df),
+        *_against_independent(df, studied),
         "",
         *_versions_table(code_versions(root)),
         "",

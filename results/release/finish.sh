@@ -3,12 +3,17 @@
 # and the reports are regenerated from its runs by this checkout's report code.
 #   results/release/finish.sh          (from anywhere in the checkout; $RELEASE_OUT as for run.sh)
 # It refuses, changing nothing, while a part is missing or unfinished, or a run names another commit.
+# The reports come from this checkout's venv ($FLEET_RL, default .venv/bin/fleet-rl), not the pinned one.
+# If a step fails after results/ has begun to change, results/ is restored to its committed state.
 set -euo pipefail
 COMMIT=d48d335ca6772c54cff8b1cacd026de0585ecf2b
 OUT=${RELEASE_OUT:-/work/release_out}
 cd "$(git rev-parse --show-toplevel)"
+FLEET_RL=${FLEET_RL:-$PWD/.venv/bin/fleet-rl}
+[ -x "$FLEET_RL" ] || { echo "finish.sh: no fleet-rl at $FLEET_RL (install this checkout, or set FLEET_RL)" >&2; exit 2; }
+[ -z "$(git status --porcelain -- results)" ] || { echo "finish.sh: results/ has uncommitted changes; commit or remove them first" >&2; exit 2; }
 runs=(reproduction figure3_seeds_10-29 fleet fleet_newcomer_similar fleet_newcomer_dissimilar)
-python - "$OUT" "$COMMIT" "${runs[@]}" <<'EOF'
+"$(dirname "$FLEET_RL")/python" - "$OUT" "$COMMIT" "${runs[@]}" <<'EOF'
 import json, sys
 from pathlib import Path
 out, commit, parts = Path(sys.argv[1]), sys.argv[2], sys.argv[3:]
@@ -43,19 +48,31 @@ if not (out / "fleet" / "bench.csv").is_file():
 if bad:
     sys.exit("finish.sh: the release is not complete: " + "; ".join(bad))
 EOF
+restore() {
+  echo "finish.sh: failed; results/ restored to its committed state" >&2
+  git reset -q -- results && git checkout -- results && git clean -fdq -- results
+}
+trap restore ERR
 git rm -rq results/reproduction results/fleet results/pilot results/warm_start
 for part in "${runs[@]}" warm_start; do
   rm -rf "results/$part"
   cp -r "$OUT/$part" "results/$part"
 done
 find results \( -name "*.lock" -o -name "*.partial" \) -delete  # locks, and no unfinished pre-training
-git rm -rq results/release/reproduction  # the staging copy of the unfinished reproduction
+for part in "${runs[@]}" warm_start; do  # the staging copies of the unfinished parts
+  git rm -rq --ignore-unmatch "results/release/$part"
+  rm -rf "results/release/$part"
+done
 cp "$OUT"/*.log results/release/
-fleet-rl reproduce --report --out results/figure3_seeds_10-29
-fleet-rl reproduce --report --out results/reproduction --more-seeds results/figure3_seeds_10-29
-fleet-rl fleet --report --out results/fleet --bench-csv results/fleet/bench.csv
+newcomer=(--strategy independent --strategy dependent --strategy top_k --strategy guarded_returns)
+"$FLEET_RL" reproduce --report --out results/figure3_seeds_10-29
+"$FLEET_RL" reproduce --report --out results/reproduction --more-seeds results/figure3_seeds_10-29
+"$FLEET_RL" fleet --report --out results/fleet --bench-csv results/fleet/bench.csv
 for part in fleet_newcomer_similar fleet_newcomer_dissimilar; do
-  fleet-rl fleet --report --out "results/$part"
+  "$FLEET_RL" fleet --report --out "results/$part" "${newcomer[@]}"
 done
 git add -A results
-echo "results/ now holds the release: write results/warm_start/README.md, and rewrite the README's Results and docs/reproduction.md from the reports"
+trap - ERR
+echo "results/ now holds the release. Rewrite from the reports: the README's Results, docs/reproduction.md"
+echo "(results/release/docs_reproduction_draft.md and the Figure 3 section), and the pages that name the removed"
+echo "results: docs/pilot.md (results/pilot), docs/history.md and docs/benchmarks.md (results/warm_start, results/release)"
