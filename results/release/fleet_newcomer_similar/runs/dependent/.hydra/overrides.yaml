@@ -1,0 +1,13 @@
+- +experiment=fleet
+- strategy=dependent
+- seed=0
+- trials=10
+- threads=1
+- progress=false
+- cache_dir=/work/release_out/fleet_newcomer_similar/cache
+- env=cartpole
+- fleet.arrival=newcomers
+- fleet.newcomers=1
+- fleet.experience=5
+- fleet.size=5
+- fleet.spread=[0.5,0.7]
